@@ -1,0 +1,75 @@
+"""The ``latstab`` command line.
+
+Each subcommand lives in its own module and is wired here; errors a user
+can fix (a bad file, field or value) print one line naming the cause and
+exit with status 2, never a traceback from inside a solver.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from vehicle import VehicleFileError
+
+
+class UserError(Exception):
+    """An error in the user's input, reported without a traceback."""
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0 or value != value or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="latstab",
+        description="MPC for vehicle lateral stability: Pyomo/Ipopt reference vs fast OSQP realtime controller.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    model = sub.add_parser("model", help="inspect the linear MPC models")
+    msub = model.add_subparsers(dest="model_command", metavar="ACTION")
+    msub.required = True
+    show = msub.add_parser(
+        "show", help="print continuous and discrete matrices with named rows and columns",
+        description="Linearize a vehicle's MPC model at straight running and print A, E, B, D, C_phi "
+                    "and their discretization.")
+    show.add_argument("vehicle", help="shipped vehicle name (general_ev, dallara_av21) or path to a TOML file")
+    show.add_argument("--speed", type=_positive, required=True, help="longitudinal speed u [m/s]")
+    show.add_argument("--variant", choices=("corrected", "paper"), default="corrected",
+                      help="corrected equations (MODEL_NOTES, default) or the paper as printed")
+    show.add_argument("--format", choices=("table", "json"), default="table", help="output format")
+    show.add_argument("--dt", type=_positive, default=None, help="sample time [s] (default 0.1 EV, 0.05 VHS)")
+    show.add_argument("--method", choices=("zoh", "euler"), default="zoh", help="discretization")
+    show.add_argument("--actuators", choices=("torque_vectoring", "front_steer", "all"), default=None,
+                      help="actuator configuration T_w (default: the paper's for the vehicle)")
+    show.add_argument("--path", action="store_true", help="VHS: 6-state path-tracking form")
+    show.add_argument("--torque", type=float, nargs=4, default=(0.0, 0.0, 0.0, 0.0),
+                      metavar=("FL", "FR", "RL", "RR"), help="operating wheel torques [N m]")
+    show.set_defaults(handler="comparison.model_show")
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    import importlib
+    module = importlib.import_module(args.handler)
+    try:
+        return module.run(args)
+    except (VehicleFileError, UserError, ValueError) as exc:
+        print(f"latstab {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into head and the like
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,25 @@
+"""Readable text tables of named matrices and metric rows."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+
+def matrix_frame(M: np.ndarray, rows, cols) -> pd.DataFrame:
+    """A DataFrame of matrix M with named rows and columns (vectors become one column)."""
+    M = np.asarray(M, dtype=float)
+    if M.ndim == 1:
+        M = M[:, None]
+    return pd.DataFrame(M, index=list(rows), columns=list(cols))
+
+
+def format_frame(df: pd.DataFrame, title: str | None = None, digits: int = 5) -> str:
+    """Fixed-width text of a frame with compact general-format numbers."""
+    def fmt(v):
+        if isinstance(v, (float, np.floating)):
+            if v == 0:
+                return "0"
+            return f"{v:.{digits}g}"
+        return str(v)
+    text = df.to_string(formatters={c: fmt for c in df.columns})
+    return f"{title}\n{text}" if title else text

@@ -1,0 +1,20 @@
+"""The one tolerance table every numerical assertion uses, each with its reason."""
+
+TOL = {
+    # central differences with step h have O(h^2) truncation and O(eps/h) round-off;
+    # h ~ 1e-6 relative gives ~1e-8 relative agreement on smooth functions
+    "fd_rel": 1e-6,
+    # plant Jacobian vs linear model: same equations, only the FD error and the
+    # S-floor regularization (1e-3 N) of the Dugoff law separate them
+    "jacobian_rel": 1e-5,
+    # matrix-exponential discretization vs an adaptive ODE solve at rtol 1e-12
+    "zoh_vs_ode": 1e-8,
+    # RK4 plant with 10 substeps per 0.05 s vs solve_ivp at rtol 1e-11: h^4 error
+    "rk4_vs_ode": 1e-6,
+    # closed-form oracles evaluated by linear solves: round-off only
+    "oracle": 1e-9,
+    # condensed prediction vs step-by-step simulation: round-off only
+    "condense": 1e-10,
+    # first move vs LQR gain: OSQP at eps 1e-10 polished, plus DARE round-off
+    "lqr": 1e-8,
+}

@@ -1,0 +1,179 @@
+"""Pieces shared by the linear MPC models: the operating point, the model
+container, and the tire-force-to-state assembly of the paper's Section II.
+
+Model card
+----------
+The paper's continuous-time model (eq. after L_c, MODEL_NOTES 1-2) is
+
+    x_dot = A x + E W + B U + D + C_phi phi_r (+ C_kappa kappa_ref)
+
+with per-wheel actuation W = [Q_1, delta_1, ..., Q_4, delta_4] held at its
+operating value W0, increments U, B = E T_w.  Tire forces are linearized as
+f = B1 x + B2 W + D1 and reach the states through F = L_c L_w f.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..geometry import ACTUATORS, WHEELS, corner_to_cog_matrix, lateral_offsets, longitudinal_offsets
+from ..tires import TireLinearization
+
+VARIANTS = ("corrected", "paper")
+
+#: Actuator configurations T_w (paper eq. 9): which of W's entries the
+#: controller may change.
+ACTUATOR_CONFIGS = {
+    "torque_vectoring": tuple(f"torque_{w}" for w in WHEELS),
+    "front_steer": ("steer_fl", "steer_fr"),
+    "all": ACTUATORS,
+    "none": (),
+}
+
+
+def actuator_matrix(active) -> np.ndarray:
+    """T_w (8 x 8 diagonal 0/1) for a configuration name or a tuple of actuator names."""
+    names = ACTUATOR_CONFIGS[active] if isinstance(active, str) else tuple(active)
+    unknown = set(names) - set(ACTUATORS)
+    if unknown:
+        raise ValueError(f"unknown actuator(s) {sorted(unknown)}; known: {ACTUATORS}")
+    return np.diag([1.0 if a in names else 0.0 for a in ACTUATORS])
+
+
+@dataclass(frozen=True, kw_only=True)
+class OperatingPoint:
+    """Where the linear model is taken.
+
+    Parameters
+    ----------
+    speed : float
+        Longitudinal speed u [m/s].
+    actuation : ndarray
+        W0 in ``ACTUATORS`` order [N m, rad].
+    tires : TireLinearization
+        Per-wheel (fl, fr, rl, rr) tire forces and stiffnesses.
+    yaw_rate : float
+        r at the operating point [rad/s] (the slip-ratio linearization uses it).
+    omega : ndarray
+        Wheel speeds at the operating point [rad/s] (EV).
+    """
+
+    speed: float
+    actuation: np.ndarray
+    tires: TireLinearization
+    yaw_rate: float = 0.0
+    omega: np.ndarray = field(default_factory=lambda: np.zeros(4))
+
+    def steer(self) -> np.ndarray:
+        """Operating steer angles delta_i(0) [rad] per wheel."""
+        return np.asarray(self.actuation)[1::2]
+
+    def torque(self) -> np.ndarray:
+        """Operating torques Q_i(0) [N m] per wheel."""
+        return np.asarray(self.actuation)[0::2]
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinearModel:
+    """Continuous-time linear model x_dot = A x + E W + B U + D + C_phi phi_r + C_kappa kappa.
+
+    Attributes
+    ----------
+    kind : str
+        ``"general_ev"``, ``"vhs"`` or ``"vhs_path"``.
+    variant : str
+        ``"corrected"`` (MODEL_NOTES) or ``"paper"`` (as printed).
+    states, inputs : tuple of str
+        Row/column names; ``inputs`` are the 8 actuators of W and U.
+    A, E, B : ndarray
+        State (n x n), actuation (n x 8) and increment (n x 8, = E T_w) matrices.
+    D, C_phi, C_kappa : ndarray
+        Affine term, bank-angle column, reference-curvature column (n).
+    T_w : ndarray
+        Actuator configuration (8 x 8).
+    speed : float
+        Speed u [m/s] of the model.
+    """
+
+    kind: str
+    variant: str
+    states: tuple
+    inputs: tuple
+    A: np.ndarray
+    E: np.ndarray
+    B: np.ndarray
+    D: np.ndarray
+    C_phi: np.ndarray
+    C_kappa: np.ndarray
+    T_w: np.ndarray
+    speed: float
+
+    def derivative(self, x, W, U=None, bank: float = 0.0, kappa: float = 0.0) -> np.ndarray:
+        """x_dot for state x, actuation W, increments U (default 0), bank [rad], curvature [1/m]."""
+        U = np.zeros(len(self.inputs)) if U is None else U
+        return self.A @ x + self.E @ W + self.B @ U + self.D + self.C_phi * bank + self.C_kappa * kappa
+
+
+def rotation_blocks(steer: np.ndarray) -> np.ndarray:
+    """L_w (8 x 8): blockdiag of 2-D rotations by the operating steer angles."""
+    L = np.zeros((8, 8))
+    for i, d in enumerate(steer):
+        c, s = np.cos(d), np.sin(d)
+        L[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[c, -s], [s, c]]
+    return L
+
+
+def lateral_force_map(p, op: OperatingPoint, col_v: int, col_r: int, n: int):
+    """B1 (8 x n), B2 (8 x 8), D1 (8) for the lateral tire forces, and zero f_x rows.
+
+    f_y,i = c~_i (delta_i - (v + a_i r)/u) + F_y,i(0) - c~_i alpha_i(0)
+    (paper eqs. 1-7 with c~ in B1, MODEL_NOTES 1).  ``col_v``/``col_r`` are the
+    state columns of v_y and r.
+    """
+    u = op.speed
+    a = longitudinal_offsets(p)
+    B1, B2, D1 = np.zeros((8, n)), np.zeros((8, 8)), np.zeros(8)
+    t = op.tires
+    for i, w in enumerate(WHEELS):
+        row = 2 * i + 1
+        c = t.c_alpha[i]
+        B1[row, col_v] = -c / u
+        B1[row, col_r] = -a[w] * c / u
+        B2[row, 2 * i + 1] = c
+        D1[row] = t.F_y[i] - c * t.alpha[i]
+    return B1, B2, D1
+
+
+def torque_as_force(p, B2: np.ndarray) -> None:
+    """Set f_x,i = Q_i / R_w (the paper's eq. 1) in B2, in place."""
+    for i in range(4):
+        B2[2 * i, 2 * i] = 1.0 / p.R_w
+
+
+def slip_force_map(p, op: OperatingPoint, B1: np.ndarray, D1: np.ndarray, col_r: int, col_omega: int) -> None:
+    """Longitudinal tire force linearized in wheel speed and yaw rate, in place.
+
+    f_x,i = f_x,i(0) + c_sigma,i (dsigma/domega (omega_i - omega_i(0)) + dsigma/dr (r - r(0)))
+    with sigma_i = R_w omega_i/(u - s_i r) - 1 (straight wheel).  MODEL_NOTES
+    section 1 takes sigma = (R_w omega - u)/u; the yaw-rate term is kept here
+    because the plant's outer wheels do run faster in a turn, and without it
+    the linear model misses a yaw damping of about half the lateral tires'
+    at 80 km/h.
+    """
+    u, r0 = op.speed, op.yaw_rate
+    s = lateral_offsets(p)
+    t = op.tires
+    for i, w in enumerate(WHEELS):
+        v_c = u - s[w] * r0
+        ds_dw = p.R_w / v_c
+        ds_dr = p.R_w * op.omega[i] * s[w] / v_c**2
+        row = 2 * i
+        B1[row, col_omega + i] = t.c_sigma[i] * ds_dw
+        B1[row, col_r] += t.c_sigma[i] * ds_dr
+        D1[row] = t.F_x[i] - t.c_sigma[i] * (ds_dw * op.omega[i] + ds_dr * r0)
+
+
+def body_force_input(p, op: OperatingPoint, B_F: np.ndarray) -> np.ndarray:
+    """B_F L_c L_w (n_body x 8): stacked tire forces to body-state derivatives."""
+    return B_F @ corner_to_cog_matrix(p) @ rotation_blocks(op.steer())

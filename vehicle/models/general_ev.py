@@ -1,0 +1,88 @@
+"""General electric vehicle: 8-state linear model (paper Section II-A, MODEL_NOTES 1).
+
+Model card
+----------
+States ``STATES``: v_y [m/s], r [rad/s], phi [rad] (right side down
+positive), phi_dot [rad/s], omega_fl..omega_rr [rad/s].
+Inputs: the 8 per-wheel actuators (torque [N m], steer [rad]).
+Body (symmetric mass matrix, D = m I_xx - m_s^2 h_s^2, k' = k_phi - m_s g h_s):
+  A_F = [[0, -u, -m_s h_s k'/D, -m_s h_s c_phi/D], [0,0,0,0], [0,0,0,1],
+         [0,0, -m k'/D, -m c_phi/D]],
+  B_F = [[0, I_xx/D, 0], [0, 0, 1/I_zz], [0,0,0], [0, m_s h_s/D, 0]].
+Wheels (corrected): I_w omega_dot_i = Q_i + dQ_i - R_w f_x,i with f_x,i from
+the linearized longitudinal tire law, the same f_x feeding F_X and M_Z.
+``variant="paper"``: + signs on A_F(1,3), A_F(1,4) as printed, f_x = Q/R_w,
+and the printed wheel equation, which then gives omega_dot = 0 identically.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..geometry import ACTUATORS, WHEELS
+from ..params import GRAVITY, VehicleParams
+from .common import (LinearModel, OperatingPoint, actuator_matrix, body_force_input,
+                     lateral_force_map, slip_force_map, torque_as_force)
+
+STATES = ("v_y", "r", "phi", "phi_dot") + tuple(f"omega_{w}" for w in WHEELS)
+INPUTS = ACTUATORS
+
+
+def body_matrices(p: VehicleParams, u: float, variant: str = "corrected"):
+    """(A_F 4x4, B_F 4x3) of the roll-plane body (MODEL_NOTES 1)."""
+    D = p.roll_denominator
+    k = p.k_phi - p.m_s * GRAVITY * p.h_s
+    mh = p.m_s * p.h_s
+    sign = -1.0 if variant == "corrected" else 1.0
+    A_F = np.array([
+        [0.0, -u, sign * mh * k / D, sign * mh * p.c_phi / D],
+        [0.0, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+        [0.0, 0.0, -p.m * k / D, -p.m * p.c_phi / D],
+    ])
+    B_F = np.array([
+        [0.0, p.I_xx_roll / D, 0.0],
+        [0.0, 0.0, 1.0 / p.I_zz],
+        [0.0, 0.0, 0.0],
+        [0.0, mh / D, 0.0],
+    ])
+    return A_F, B_F
+
+
+def linear_model(p: VehicleParams, op: OperatingPoint, actuators="torque_vectoring", variant: str = "corrected") -> LinearModel:
+    """Continuous-time (A, E, B, D, C_phi) of the general EV at an operating point.
+
+    Parameters
+    ----------
+    p : VehicleParams
+        A ``general_ev`` vehicle.
+    op : OperatingPoint
+        Speed [m/s], W0, linearized tires, r(0) [rad/s], omega(0) [rad/s].
+    actuators : str or tuple
+        T_w configuration name (``torque_vectoring``, ``front_steer``, ``all``) or actuator names.
+    variant : str
+        ``"corrected"`` or ``"paper"``.
+    """
+    n = len(STATES)
+    A_F, B_F = body_matrices(p, op.speed, variant)
+    B1, B2, D1 = lateral_force_map(p, op, col_v=0, col_r=1, n=n)
+    to_body = np.zeros((n, 8))
+    to_body[:4] = body_force_input(p, op, B_F)
+    A_struct = np.zeros((n, n))
+    A_struct[:4, :4] = A_F
+    E_direct = np.zeros((n, 8))
+    if variant == "corrected":
+        slip_force_map(p, op, B1, D1, col_r=1, col_omega=4)
+        for i in range(4):
+            to_body[4 + i, 2 * i] = -p.R_w / p.I_w
+            E_direct[4 + i, 2 * i] = 1.0 / p.I_w
+    else:
+        torque_as_force(p, B2)
+        # printed wheel law: I_w w_dot = Q + dQ - R_w f_x with f_x = (Q + dQ)/R_w -> 0
+    A = A_struct + to_body @ B1
+    E = to_body @ B2 + E_direct
+    T_w = actuator_matrix(actuators)
+    return LinearModel(
+        kind="general_ev", variant=variant, states=STATES, inputs=INPUTS,
+        A=A, E=E, B=E @ T_w, D=to_body @ D1, C_phi=np.zeros(n), C_kappa=np.zeros(n),
+        T_w=T_w, speed=op.speed,
+    )

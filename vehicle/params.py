@@ -1,0 +1,379 @@
+"""Vehicle parameters: a frozen, validated dataclass loaded from TOML.
+
+Model card
+----------
+Each vehicle file in ``data/vehicles`` holds one parameter per key as an
+inline table ``key = { value = ..., unit = "...", source = "..." }``.  The unit
+must equal the one this module expects (a file in other units is refused, not
+converted), the source says where the number comes from (a paper table, the
+authors' code, derived, or assumed; MODEL_NOTES section 5).
+
+Two alternative spellings exist because the paper's two vehicles are
+described differently:
+
+* roll inertia ``I_xx`` carries ``about = "roll_axis"`` (general EV) or
+  ``about = "cg"`` (Dallara; converted with I_O = I_xx,cg + m_s h_s^2);
+* roll suspension is either ``k_phi``/``c_phi`` or the spring-damper
+  ``k_s``/``b_s``/``l_s`` with k_phi = k_s l_s^2 / 2, c_phi = b_s l_s^2 / 2.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+GRAVITY = 9.81  # m/s^2, the value the paper's authors used
+
+MODEL_KINDS = ("general_ev", "vhs")
+TIRE_MODELS = ("dugoff", "pacejka", "linear")
+DUGOFF_FORMS = ("tan", "small_angle")
+
+
+class VehicleFileError(ValueError):
+    """A vehicle file is missing, unreadable, or holds a bad field."""
+
+    def __init__(self, path: str | Path, key: str | None, reason: str):
+        self.path, self.key, self.reason = str(path), key, reason
+        where = f"{path}: field '{key}'" if key else f"{path}"
+        super().__init__(f"{where}: {reason}")
+
+
+# name -> (unit, kind of check, description).  The check names are
+# interpreted in _check_value; cross-field physics is checked in
+# VehicleParams.__post_init__.
+_NUMERIC_FIELDS: dict[str, tuple[str, str, str]] = {
+    "m": ("kg", "pos", "total mass"),
+    "m_s": ("kg", "pos", "sprung mass"),
+    "l_f": ("m", "pos", "CoG to front axle"),
+    "l_r": ("m", "pos", "CoG to rear axle"),
+    "t_f": ("m", "pos", "front track width"),
+    "t_r": ("m", "pos", "rear track width"),
+    "h_cg": ("m", "pos", "CoG height above ground"),
+    "h_s": ("m", "pos", "sprung-mass CoG above the roll axis"),
+    "h_u": ("m", "pos", "unsprung-mass CoG height"),
+    "I_zz": ("kg m^2", "pos", "yaw inertia"),
+    "R_w": ("m", "pos", "effective wheel radius"),
+    "I_w": ("kg m^2", "pos", "wheel spin inertia"),
+    "C_alpha": ("N/rad", "pos", "tire cornering stiffness (per tire)"),
+    "C_sigma": ("N", "pos", "tire longitudinal slip stiffness (per tire)"),
+    "mu_x": ("-", "mu", "longitudinal friction coefficient"),
+    "mu_y": ("-", "mu", "lateral friction coefficient"),
+    "pacejka_C": ("-", "pos", "magic-formula shape factor C"),
+    "pacejka_E": ("-", "lt1", "magic-formula curvature factor E"),
+    "Q_max": ("N m", "finite", "largest wheel torque"),
+    "Q_min": ("N m", "finite", "smallest wheel torque"),
+    "delta_max": ("rad", "angle", "largest steer angle"),
+    "RI_max": ("-", "unit", "rollover-index bound"),
+    "lambda_max": ("-", "unit_open", "largest allowed wheel slip ratio"),
+    "alpha_max": ("rad", "angle", "rear slip-angle bound"),
+    "k_us_d": ("s^2/m", "nonneg", "desired understeer gradient"),
+}
+_INERTIA = ("I_xx", "kg m^2")
+_ROLL_FORMS = {
+    "k_phi": ("N m/rad", "pos"),
+    "c_phi": ("N m s/rad", "nonneg"),
+    "k_s": ("N/m", "pos"),
+    "b_s": ("N s/m", "nonneg"),
+    "l_s": ("m", "pos"),
+}
+_NEEDED_BY_EV_ONLY = ("I_w",)
+
+
+@dataclass(frozen=True, kw_only=True)
+class VehicleParams:
+    """Physical parameters of one vehicle, SI units.
+
+    Parameters
+    ----------
+    name : str
+        Vehicle name (file stem for the shipped vehicles).
+    model : str
+        Linear model family: ``"general_ev"`` (8 states) or ``"vhs"`` (5 states).
+    m, m_s : float
+        Total and sprung mass [kg].
+    l_f, l_r : float
+        CoG to front and rear axle [m].
+    t_f, t_r : float
+        Front and rear track width [m].
+    h_cg, h_s, h_u : float
+        CoG height, sprung CoG above roll axis, unsprung CoG height [m].
+    I_xx_roll : float
+        Roll inertia of the sprung mass about the roll axis [kg m^2].
+    I_zz : float
+        Yaw inertia [kg m^2].
+    k_phi, c_phi : float
+        Roll stiffness [N m/rad] and damping [N m s/rad].
+    R_w, I_w : float
+        Wheel radius [m] and spin inertia [kg m^2].
+    C_alpha, C_sigma : float
+        Per-tire cornering [N/rad] and slip [N] stiffness.
+    mu_x, mu_y : float
+        Friction coefficients [-].
+    tire_model, dugoff_form : str
+        Plant tire model and the Dugoff slip-angle form.
+    pacejka_C, pacejka_E : float
+        Magic-formula shape and curvature factors [-].
+    Q_max, Q_min : float
+        Wheel torque limits [N m].
+    delta_max : float
+        Steer limit [rad].
+    RI_max, lambda_max, alpha_max : float
+        Rollover-index bound [-], slip-ratio bound [-], rear-slip bound [rad].
+    k_us_d : float
+        Desired understeer gradient [s^2/m].
+    sources : dict
+        Field name to the source text given in the file.
+    path : str
+        File the parameters came from ("" when built in code).
+    """
+
+    name: str
+    model: str
+    m: float
+    m_s: float
+    l_f: float
+    l_r: float
+    t_f: float
+    t_r: float
+    h_cg: float
+    h_s: float
+    h_u: float
+    I_xx_roll: float
+    I_zz: float
+    k_phi: float
+    c_phi: float
+    R_w: float
+    I_w: float
+    C_alpha: float
+    C_sigma: float
+    mu_x: float
+    mu_y: float
+    tire_model: str = "dugoff"
+    dugoff_form: str = "tan"
+    pacejka_C: float = 1.3
+    pacejka_E: float = -0.5
+    Q_max: float
+    Q_min: float
+    delta_max: float
+    RI_max: float
+    lambda_max: float
+    alpha_max: float
+    k_us_d: float
+    sources: dict = field(default_factory=dict, compare=False, repr=False)
+    path: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        where = self.path or f"<vehicle {self.name}>"
+        if self.model not in MODEL_KINDS:
+            raise VehicleFileError(where, "model", f"must be one of {MODEL_KINDS}, got {self.model!r}")
+        if self.tire_model not in TIRE_MODELS:
+            raise VehicleFileError(where, "tire_model", f"must be one of {TIRE_MODELS}, got {self.tire_model!r}")
+        if self.dugoff_form not in DUGOFF_FORMS:
+            raise VehicleFileError(where, "dugoff_form", f"must be one of {DUGOFF_FORMS}, got {self.dugoff_form!r}")
+        for name, (unit, check, _) in _NUMERIC_FIELDS.items():
+            _check_value(where, name, getattr(self, name), check)
+        for name in ("I_xx_roll", "k_phi"):
+            _check_value(where, name, getattr(self, name), "pos")
+        _check_value(where, "c_phi", self.c_phi, "nonneg")
+        if not self.m_s < self.m:
+            raise VehicleFileError(where, "m_s", f"sprung mass {self.m_s} kg must be below the total mass {self.m} kg")
+        if not self.h_s < self.h_cg:
+            raise VehicleFileError(where, "h_s", f"h_s = {self.h_s} m puts the roll axis below the ground (h_cg = {self.h_cg} m)")
+        if not self.Q_min <= self.Q_max:
+            raise VehicleFileError(where, "Q_min", f"Q_min = {self.Q_min} N m must not exceed Q_max = {self.Q_max} N m")
+        if self.roll_denominator <= 0:
+            raise VehicleFileError(where, "I_xx", "m I_xx - m_s^2 h_s^2 <= 0: the roll inertia is too small for the sprung mass")
+        if self.k_phi <= self.m_s * GRAVITY * self.h_s:
+            raise VehicleFileError(
+                where, "k_phi",
+                f"roll stiffness {self.k_phi:.1f} N m/rad does not exceed m_s g h_s = "
+                f"{self.m_s * GRAVITY * self.h_s:.1f} N m/rad: the body would roll over statically")
+
+    # --- derived quantities -------------------------------------------------
+    @property
+    def wheelbase(self) -> float:
+        """l = l_f + l_r [m]."""
+        return self.l_f + self.l_r
+
+    @property
+    def m_u(self) -> float:
+        """Unsprung mass m - m_s [kg]."""
+        return self.m - self.m_s
+
+    @property
+    def h_R(self) -> float:
+        """Roll-centre height above ground, h_cg - h_s [m]."""
+        return self.h_cg - self.h_s
+
+    @property
+    def track(self) -> float:
+        """Mean track width T = (t_f + t_r)/2 [m] (the RI's T)."""
+        return 0.5 * (self.t_f + self.t_r)
+
+    @property
+    def I_xx_cg(self) -> float:
+        """Roll inertia about the sprung CoG [kg m^2]."""
+        return self.I_xx_roll - self.m_s * self.h_s**2
+
+    @property
+    def roll_denominator(self) -> float:
+        """D = m I_xx - m_s^2 h_s^2 [kg^2 m^2] (MODEL_NOTES sections 1-2)."""
+        return self.m * self.I_xx_roll - (self.m_s * self.h_s) ** 2
+
+    def replace(self, **changes: Any) -> "VehicleParams":
+        """A copy with some fields changed, validated again."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values.update(changes)
+        return VehicleParams(**values)
+
+
+def _check_value(where, key, value, check):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise VehicleFileError(where, key, f"must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise VehicleFileError(where, key, f"must be finite, got {value}")
+    bad = {
+        "pos": (value <= 0, "must be > 0"),
+        "nonneg": (value < 0, "must be >= 0"),
+        "mu": (not 0 < value <= 3, "friction coefficient must be in (0, 3]"),
+        "unit": (not 0 < value <= 1, "must be in (0, 1]"),
+        "unit_open": (not 0 < value < 1, "must be in (0, 1)"),
+        "angle": (not 0 < value < math.pi / 2, "angle must be in (0, pi/2) rad"),
+        "lt1": (value >= 1, "must be < 1 (E >= 1 makes the magic formula non-monotone)"),
+        "finite": (False, ""),
+    }[check]
+    if bad[0]:
+        raise VehicleFileError(where, key, f"{bad[1]}, got {value}")
+
+
+def _quantity(path, raw, key, unit):
+    entry = raw[key]
+    if not isinstance(entry, dict) or "value" not in entry:
+        raise VehicleFileError(path, key, 'must be an inline table { value = ..., unit = "...", source = "..." }')
+    extra = set(entry) - {"value", "unit", "source", "about"}
+    if extra:
+        raise VehicleFileError(path, key, f"unknown sub-key(s) {sorted(extra)}")
+    if entry.get("unit") != unit:
+        raise VehicleFileError(path, key, f"unit must be {unit!r}, got {entry.get('unit')!r}")
+    if not entry.get("source"):
+        raise VehicleFileError(path, key, "a source (table, authors' code, derived or assumed) is required")
+    value = entry["value"]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise VehicleFileError(path, key, f"value must be a number, got {value!r}")
+    return float(value), str(entry["source"])
+
+
+def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
+    """Validate a parsed vehicle TOML document and build the parameters.
+
+    Raises
+    ------
+    VehicleFileError
+        Naming the file, the key and the reason for any bad field.
+    """
+    raw = dict(raw)
+    values: dict[str, Any] = {}
+    sources: dict[str, str] = {}
+    for key in ("name", "model"):
+        if key not in raw or not isinstance(raw[key], str):
+            raise VehicleFileError(path, key, "required string is missing")
+        values[key] = raw.pop(key)
+    raw.pop("description", None)
+    for key, default in (("tire_model", "dugoff"), ("dugoff_form", "tan")):
+        value = raw.pop(key, default)
+        if not isinstance(value, str):
+            raise VehicleFileError(path, key, f"must be a string, got {value!r}")
+        values[key] = value
+
+    known = set(_NUMERIC_FIELDS) | {_INERTIA[0]} | set(_ROLL_FORMS)
+    unknown = set(raw) - known
+    if unknown:
+        key = sorted(unknown)[0]
+        close = [k for k in known if k.lower() == key.lower() or k.replace("_", "") == key.replace("_", "")]
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise VehicleFileError(path, key, f"unknown field{hint}")
+
+    optional = {"pacejka_C", "pacejka_E"} | (set(_NEEDED_BY_EV_ONLY) if values["model"] != "general_ev" else set())
+    for key, (unit, _check, _desc) in _NUMERIC_FIELDS.items():
+        if key not in raw:
+            if key in optional:
+                continue
+            raise VehicleFileError(path, key, f"required field is missing ({_desc}, in {unit})")
+        values[key], sources[key] = _quantity(path, raw, key, unit)
+        _check_value(path, key, values[key], _check)
+    if "I_w" not in values:
+        values["I_w"] = 1.0  # unused by the VHS model (no wheel states)
+        sources["I_w"] = "unused placeholder: the VHS model has no wheel-spin states"
+
+    if _INERTIA[0] not in raw:
+        raise VehicleFileError(path, "I_xx", "required field is missing (roll inertia, in kg m^2)")
+    i_xx, sources["I_xx"] = _quantity(path, raw, "I_xx", _INERTIA[1])
+    _check_value(path, "I_xx", i_xx, "pos")
+    about = raw["I_xx"].get("about")
+    if about == "roll_axis":
+        values["I_xx_roll"] = i_xx
+    elif about == "cg":
+        values["I_xx_roll"] = i_xx + values["m_s"] * values["h_s"] ** 2
+    else:
+        raise VehicleFileError(path, "I_xx", f'about must be "roll_axis" or "cg", got {about!r}')
+
+    has_roll = {"k_phi", "c_phi"} & set(raw)
+    has_spring = {"k_s", "b_s", "l_s"} & set(raw)
+    if has_roll and has_spring:
+        raise VehicleFileError(path, sorted(has_spring)[0], "give either k_phi/c_phi or k_s/b_s/l_s, not both")
+    if has_spring:
+        for key in ("k_s", "b_s", "l_s"):
+            if key not in raw:
+                raise VehicleFileError(path, key, "required with the spring-damper suspension form")
+        q = {k: _quantity(path, raw, k, _ROLL_FORMS[k][0]) for k in ("k_s", "b_s", "l_s")}
+        for k, (v, s) in q.items():
+            _check_value(path, k, v, _ROLL_FORMS[k][1])
+            sources[k] = s
+        values["k_phi"] = q["k_s"][0] * q["l_s"][0] ** 2 / 2
+        values["c_phi"] = q["b_s"][0] * q["l_s"][0] ** 2 / 2
+        sources["k_phi"] = sources["c_phi"] = "derived: k_s l_s^2/2, b_s l_s^2/2 (MODEL_NOTES 2)"
+    else:
+        for key in ("k_phi", "c_phi"):
+            if key not in raw:
+                raise VehicleFileError(path, key, "required field is missing (or give k_s, b_s, l_s)")
+            values[key], sources[key] = _quantity(path, raw, key, _ROLL_FORMS[key][0])
+            _check_value(path, key, values[key], _ROLL_FORMS[key][1])
+    return VehicleParams(**values, sources=sources, path=str(path))
+
+
+def shipped_vehicles() -> list[str]:
+    """Names of the vehicle files shipped in ``data/vehicles``."""
+    folder = resources.files("latstab_data") / "vehicles"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_vehicle(name_or_path: str | Path) -> VehicleParams:
+    """Load and validate a vehicle by shipped name or by a path to a TOML file.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        ``"general_ev"``, ``"dallara_av21"`` or a path to a user's file.
+
+    Raises
+    ------
+    VehicleFileError
+        The file is missing or unreadable, or a field is bad (named).
+    """
+    text_path = str(name_or_path)
+    if text_path.endswith(".toml") or "/" in text_path or Path(text_path).exists():
+        path = Path(text_path)
+    else:
+        path = Path(str(resources.files("latstab_data") / "vehicles" / f"{text_path}.toml"))
+        if not path.exists():
+            raise VehicleFileError(path, None, f"no shipped vehicle {text_path!r}; known: {shipped_vehicles()}")
+    if not path.is_file():
+        raise VehicleFileError(path, None, "file not found")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise VehicleFileError(path, None, f"not valid TOML: {exc}") from None
+    return parse_vehicle(raw, path)

@@ -1,0 +1,192 @@
+"""Nonlinear double-track plant with roll, road bank and (EV) wheel spin.
+
+Model card
+----------
+States (``plant_states(p)``): pose ``x, y, psi`` [m, m, rad] in the road
+plane, ``u, v_y`` [m/s], ``r`` [rad/s], ``phi`` [rad] (ISO: right side down
+positive), ``phi_dot`` [rad/s], and for the general EV the wheel speeds
+``omega_fl..omega_rr`` [rad/s].
+Inputs (``ACTUATORS``): ``torque_i`` [N m] and ``steer_i`` [rad] per wheel.
+Environment: road bank ``bank`` [rad] (positive: left side low, gravity pulls
+toward +y), friction scale, and whether an ideal speed controller holds u.
+
+Equations (MODEL_NOTES 1-2 generalised to large angles, ISO roll sign):
+
+* corner kinematics: alpha_i = delta_i - atan((v_y + a_i r)/(u - s_i r)),
+  sigma_i from the wheel-centre speed along the wheel (EV; 0 for the VHS car);
+* tire forces from the selected law at loads with lateral transfer m g RI;
+* F = L_c R(delta) f;  m (u_dot - v_y r) = F_X (or u_dot = 0 when held);
+* with a' = v_y_dot + u r - g sin(bank):
+  m a' - m_s h_s phi_ddot = F_Y,
+  I_xx phi_ddot - m_s h_s a' = -k_phi phi - c_phi phi_dot + m_s g cos(bank) h_s sin(phi);
+* I_zz r_dot = M_Z;  I_w omega_dot_i = Q_i - R_w f_x,i (EV);
+* x_dot = u cos psi - v_y sin psi,  y_dot = u sin psi + v_y cos psi,  psi_dot = r.
+
+The right-hand side is written once against a math-ops namespace
+(:mod:`vehicle.ops`): floats here, Pyomo expressions in the NMPC.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .derived import normal_loads, slip_angles, slip_ratios
+from .geometry import ACTUATORS, WHEELS, lateral_offsets, longitudinal_offsets
+from .ops import SCALAR, MathOps
+from .params import GRAVITY, VehicleParams
+
+POSE = ("x", "y", "psi")
+BODY = ("u", "v_y", "r", "phi", "phi_dot")
+OMEGAS = tuple(f"omega_{w}" for w in WHEELS)
+
+
+def plant_states(p: VehicleParams) -> tuple[str, ...]:
+    """Ordered plant state names for a vehicle (wheel speeds for the EV only)."""
+    return POSE + BODY + (OMEGAS if p.model == "general_ev" else ())
+
+
+@dataclass(frozen=True, kw_only=True)
+class Environment:
+    """Road and speed-control conditions of a simulation.
+
+    Parameters
+    ----------
+    bank : float
+        Road bank angle [rad]; positive lowers the left side.
+    hold_speed : bool
+        An ideal speed controller holds u constant (the paper's assumption).
+    """
+
+    bank: float = 0.0
+    hold_speed: bool = True
+
+
+def corner_forces(state: dict, inputs: dict, p: VehicleParams, tire, env: Environment, ops: MathOps = SCALAR) -> dict:
+    """Per-wheel slip, loads and tire forces, and the body forces F_X, F_Y, M_Z.
+
+    Returns a dict with keys ``alpha_i, sigma_i, F_z_i, f_x_i, f_y_i`` for
+    each wheel and ``F_X, F_Y, M_Z`` [N, N, N m].
+    """
+    u, v_y, r = state["u"], state["v_y"], state["r"]
+    steer = {w: inputs[f"steer_{w}"] for w in WHEELS}
+    alpha = slip_angles(p, u, v_y, r, steer, ops)
+    if p.model == "general_ev":
+        omega = {w: state[f"omega_{w}"] for w in WHEELS}
+        sigma = slip_ratios(p, u, v_y, r, steer, omega, ops)
+    else:
+        sigma = {w: 0.0 for w in WHEELS}
+    loads = normal_loads(p, state["phi"], state["phi_dot"], env.bank)
+    a, s = longitudinal_offsets(p), lateral_offsets(p)
+    out = {"F_X": 0.0, "F_Y": 0.0, "M_Z": 0.0}
+    for w in WHEELS:
+        f_x, f_y = tire.forces(alpha[w], sigma[w], loads[w], ops)
+        c, sn = ops.cos(steer[w]), ops.sin(steer[w])
+        Fx = c * f_x - sn * f_y
+        Fy = sn * f_x + c * f_y
+        out["F_X"] = out["F_X"] + Fx
+        out["F_Y"] = out["F_Y"] + Fy
+        out["M_Z"] = out["M_Z"] + a[w] * Fy - s[w] * Fx
+        out.update({f"alpha_{w}": alpha[w], f"sigma_{w}": sigma[w], f"F_z_{w}": loads[w],
+                    f"f_x_{w}": f_x, f"f_y_{w}": f_y})
+    return out
+
+
+def plant_rhs(state: dict, inputs: dict, p: VehicleParams, tire, env: Environment, ops: MathOps = SCALAR) -> dict:
+    """Time derivatives of the plant states, keyed by state name."""
+    f = corner_forces(state, inputs, p, tire, env, ops)
+    u, v_y, r, psi = state["u"], state["v_y"], state["r"], state["psi"]
+    phi, phi_dot = state["phi"], state["phi_dot"]
+    mh = p.m_s * p.h_s
+    roll_rhs = -p.k_phi * phi - p.c_phi * phi_dot + p.m_s * GRAVITY * np.cos(env.bank) * p.h_s * ops.sin(phi)
+    D = p.roll_denominator
+    a_lat = (p.I_xx_roll * f["F_Y"] + mh * roll_rhs) / D
+    phi_ddot = (mh * f["F_Y"] + p.m * roll_rhs) / D
+    d = {
+        "x": u * ops.cos(psi) - v_y * ops.sin(psi),
+        "y": u * ops.sin(psi) + v_y * ops.cos(psi),
+        "psi": r,
+        "u": 0.0 if env.hold_speed else f["F_X"] / p.m + v_y * r,
+        "v_y": a_lat - u * r + GRAVITY * np.sin(env.bank),
+        "r": f["M_Z"] / p.I_zz,
+        "phi": phi_dot,
+        "phi_dot": phi_ddot,
+    }
+    if p.model == "general_ev":
+        for w in WHEELS:
+            d[f"omega_{w}"] = (inputs[f"torque_{w}"] - p.R_w * f[f"f_x_{w}"]) / p.I_w
+    return d
+
+
+class Plant:
+    """Fixed-step RK4 simulation of the nonlinear plant.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The plant's vehicle (may differ from the controller's: model error).
+    tire : tire law
+        From :func:`vehicle.tires.make_tire`.
+    env : Environment
+        Bank and speed control.
+    max_step : float, optional
+        Longest RK4 step [s]; :meth:`step` splits dt into equal substeps no
+        longer than this.  Default: 1 ms for the EV (its wheel-spin pole is
+        near -500 1/s at 80 km/h and RK4 needs h |lambda| well below 2.8),
+        5 ms for the VHS car.
+    """
+
+    def __init__(self, params: VehicleParams, tire, env: Environment | None = None, max_step: float | None = None):
+        if max_step is None:
+            max_step = 1e-3 if params.model == "general_ev" else 5e-3
+        if not (isinstance(max_step, (int, float)) and 0 < max_step < float("inf")):
+            raise ValueError(f"max_step must be a positive time in s, got {max_step!r}")
+        self.params, self.tire, self.env, self.max_step = params, tire, env or Environment(), float(max_step)
+        self.states = plant_states(params)
+
+    def rhs_vector(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """State derivative as an array in ``self.states`` order; w in ACTUATORS order."""
+        state = dict(zip(self.states, (float(v) for v in x)))
+        inputs = dict(zip(ACTUATORS, (float(v) for v in w)))
+        d = plant_rhs(state, inputs, self.params, self.tire, self.env, SCALAR)
+        return np.array([d[n] for n in self.states])
+
+    def step(self, x: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
+        """Advance x by dt [s] with actuation w held (zero-order hold)."""
+        x = np.asarray(x, dtype=float)
+        w = np.asarray(w, dtype=float)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(w))):
+            raise ValueError(f"plant state or input is not finite: x={x}, w={w}")
+        if not (dt > 0 and np.isfinite(dt)):
+            raise ValueError(f"dt must be a positive time in s, got {dt!r}")
+        substeps = max(1, int(np.ceil(dt / self.max_step - 1e-9)))
+        h = dt / substeps
+        for _ in range(substeps):
+            k1 = self.rhs_vector(x, w)
+            k2 = self.rhs_vector(x + 0.5 * h * k1, w)
+            k3 = self.rhs_vector(x + 0.5 * h * k2, w)
+            k4 = self.rhs_vector(x + h * k3, w)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+    def diagnostics(self, x: np.ndarray, w: np.ndarray) -> dict:
+        """Slip angles, slip ratios, loads and forces at state x, input w (floats)."""
+        state = dict(zip(self.states, (float(v) for v in x)))
+        inputs = dict(zip(ACTUATORS, (float(v) for v in w)))
+        return corner_forces(state, inputs, self.params, self.tire, self.env, SCALAR)
+
+    def state_vector(self, **values: float) -> np.ndarray:
+        """A state array from named values; unnamed states are 0.
+
+        For the EV, unnamed wheel speeds default to rolling without slip, u/R_w.
+        """
+        unknown = set(values) - set(self.states)
+        if unknown:
+            raise ValueError(f"unknown plant state(s) {sorted(unknown)}; states are {self.states}")
+        x = dict.fromkeys(self.states, 0.0)
+        x.update(values)
+        for w in WHEELS:
+            key = f"omega_{w}"
+            if key in x and key not in values:
+                x[key] = x["u"] / self.params.R_w
+        return np.array([float(x[n]) for n in self.states])
