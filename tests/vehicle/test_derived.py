@@ -1,0 +1,53 @@
+"""Derived quantities against independent statements of the same physics."""
+import math
+
+import numpy as np
+import pytest
+
+import vehicle as V
+from vehicle.params import GRAVITY
+
+
+@pytest.mark.parametrize("a_y", [-6.0, 2.0, 8.0])
+def test_rollover_index_is_the_steady_moment_balance(ev, a_y):
+    # steady roll under lateral acceleration: k' phi = m_s h_s a_y
+    p = ev
+    phi = p.m_s * p.h_s * a_y / (p.k_phi - p.m_s * GRAVITY * p.h_s)
+    # moment balance about the ground centre line of the whole car:
+    # (F_zR - F_zL) T/2 = m_s a_y (h_R + h_s) + m_u a_y h_u + m_s g h_s phi
+    transfer = 2 / p.track * (p.m_s * a_y * (p.h_R + p.h_s) + p.m_u * a_y * p.h_u + p.m_s * GRAVITY * p.h_s * phi)
+    assert V.rollover_index(p, phi, 0.0) * p.m * GRAVITY == pytest.approx(transfer, rel=1e-12)
+    loads = V.normal_loads(p, phi, 0.0)
+    assert sum(loads.values()) == pytest.approx(p.m * GRAVITY)
+    assert (loads["fr"] + loads["rr"]) - (loads["fl"] + loads["rl"]) == pytest.approx(transfer)
+
+
+def test_desired_yaw_rate_and_bounds(ev):
+    u = 80 / 3.6
+    r_b = u * 0.15 / (ev.wheelbase + ev.k_us_d * u**2)
+    assert V.desired_yaw_rate(ev, u, 0.15) == pytest.approx(r_b)
+    assert V.desired_yaw_rate(ev, u, -0.15) == pytest.approx(-r_b)
+    neutral = ev.replace(k_us_d=0.0)           # then the friction limit binds
+    assert V.desired_yaw_rate(neutral, u, 0.15) == pytest.approx(GRAVITY / u)
+    lo, hi = V.wheel_speed_bounds(ev, u)
+    # exact bounds put the slip ratio (R_w w - u)/u at -lambda and lambda/(1-lambda)...
+    assert (ev.R_w * lo - u) / u == pytest.approx(-ev.lambda_max)
+    # ...and the braking slip (R_w w - u)/(R_w w) at -lambda for the upper one by symmetry
+    assert (u - ev.R_w * hi) / (ev.R_w * hi) == pytest.approx(-ev.lambda_max)
+
+
+def test_friction_circle_torque_is_a_torque(ev):
+    fz, fy = 4000.0, 3000.0
+    tq = V.friction_circle_torque(ev, fz, fy)
+    assert tq == pytest.approx(ev.R_w * fz * math.sqrt(1 - (fy / fz) ** 2))
+    assert V.friction_circle_torque(ev, fz, 0.0) == pytest.approx(ev.R_w * ev.mu_x * fz)
+    assert V.friction_circle_torque(ev, fz, 2 * fz) == 0.0
+
+
+def test_slip_angles_reduce_to_paper_eq2_at_small_angles(dallara):
+    u, v, r = 50.0, 0.1, 0.02
+    steer = dict.fromkeys(V.WHEELS, 0.01)
+    alpha = V.slip_angles(dallara, u, v, r, steer)
+    a = {"fl": dallara.l_f, "fr": dallara.l_f, "rl": -dallara.l_r, "rr": -dallara.l_r}
+    for w in V.WHEELS:
+        assert alpha[w] == pytest.approx(0.01 - (v + a[w] * r) / u, abs=1e-6)
