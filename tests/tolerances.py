@@ -15,6 +15,7 @@ TOL = {
     "oracle": 1e-9,
     # condensed prediction vs step-by-step simulation: round-off only
     "condense": 1e-10,
-    # first move vs LQR gain: OSQP at eps 1e-10 polished, plus DARE round-off
+    # first move vs LQR gain, absolute in input units (N m, rad) for moves below 1:
+    # OSQP at eps 1e-11, plus DARE round-off
     "lqr": 1e-8,
 }

@@ -1,0 +1,11 @@
+"""latstab.realtime: condensed QP of the MPC problem, solved by OSQP (set up once).
+
+Never imports ``reference``.
+"""
+from .condense import Condensed, condense
+from .controller import RealtimeMPC, StepResult
+from .qp import CondensedQP, QPSolution, build_qp, solve_problem
+from .backends import BACKENDS, make_backend
+
+__all__ = ["Condensed", "condense", "RealtimeMPC", "StepResult", "CondensedQP", "QPSolution", "build_qp",
+           "solve_problem", "BACKENDS", "make_backend"]

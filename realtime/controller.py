@@ -1,0 +1,183 @@
+"""The realtime MPC controller: build, condense, update, solve, fall back.
+
+Model card
+----------
+One control step: linearize the vehicle at the measured state (and, in
+trajectory mode, along the previous plan), build the problem
+(:func:`vehicle.problem.build_problem`), condense it, update the persistent
+QP solver's values, solve warm-started from the shifted previous solution.
+The applied command is W0 + U_0 (MODEL_NOTES 4).  When the solver does not
+return an optimal point the controller applies the shifted previous plan and
+says so; a plan that needs slack is returned and flagged.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vehicle.problem import MPCProblem, MPCSettings, build_problem
+from vehicle.tires import make_tire
+
+from .backends import make_backend
+from .qp import QPSolution, build_qp, shift_duals, stabilizing_gain, to_decisions
+
+#: Slack above this (physical units, relative to the bound) counts as used.
+SLACK_FLAG = 1e-6
+
+
+@dataclass
+class StepResult:
+    """What one control step did.
+
+    Attributes
+    ----------
+    command : ndarray (8,)
+        Actuation to apply, W0 + U_0 [N m, rad] in ACTUATORS order.
+    increment : ndarray (8,)
+        U_0, the first increment.
+    plan_u : ndarray (N, m)
+        Planned decisions.
+    plan_x : ndarray (N+1, n)
+        Predicted model states from x0.
+    status : str
+        Solver status (``optimal``, ``inaccurate``, ``infeasible``, ``max_iter``,
+        ``time_limit``, ``error``).
+    flags : tuple of str
+        ``slack`` (a state constraint had to be violated), ``inaccurate``,
+        ``fallback`` (shifted previous plan applied).
+    iterations : int
+    solve_time : float
+        Solver time [s].
+    step_time : float
+        Whole step [s]: linearize + condense + update + solve.
+    timings : dict
+        Seconds per phase (``build``, ``condense``, ``solve``).
+    slack : ndarray (N, c)
+        Planned violation per stage and state constraint, physical units.
+    max_slack : dict
+        Largest planned violation by constraint name.
+    cost : float
+        Objective of the returned plan.
+    problem : MPCProblem
+        The problem solved (for cross-checks).
+    """
+
+    command: np.ndarray
+    increment: np.ndarray
+    plan_u: np.ndarray
+    plan_x: np.ndarray
+    status: str
+    flags: tuple
+    iterations: int
+    solve_time: float
+    step_time: float
+    timings: dict
+    slack: np.ndarray
+    max_slack: dict
+    cost: float
+    problem: MPCProblem = field(repr=False)
+    solution: QPSolution = field(repr=False, default=None)
+
+
+class RealtimeMPC:
+    """Condensed-QP MPC, set up once, updated every step.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The controller's vehicle model.
+    settings : MPCSettings
+        Horizon, weights, constraints, linearization mode.
+    tire : tire law, optional
+        The tire law linearized (default: the vehicle file's).
+    backend : str
+        QP backend name (``osqp`` default; see ``realtime.BACKENDS``).
+    max_iter : int
+        Iteration budget per solve.
+    time_limit : float, optional
+        Solve-time budget per step [s].
+    tol : float
+        Solver tolerance (OSQP eps_abs = eps_rel).
+    refresh_gain : bool
+        Recompute the pre-stabilizing LQR gain every step (default: once, at
+        the first step; any stabilizing gain leaves the optimum unchanged).
+    """
+
+    refresh_gain = False
+
+    def __init__(self, params, settings: MPCSettings, tire=None, backend: str = "osqp", max_iter: int = 10000,
+                 time_limit: float | None = None, tol: float = 1e-7):
+        self.params, self.settings = params, settings
+        self.tire = tire or make_tire(params)
+        opts = {"max_iter": max_iter}
+        if backend == "osqp":
+            opts.update(eps_abs=tol, eps_rel=tol, time_limit=time_limit)
+        else:
+            opts["tol"] = tol
+        self.backend = make_backend(backend, **opts)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous plan (warm start and trajectory linearization)."""
+        self._prev = None
+        self._K = None
+
+    def step(self, plant_x, W0, x_ref, *, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
+             psi_ref: float = 0.0) -> StepResult:
+        """One control step at the measured plant state; see :func:`vehicle.problem.build_problem`."""
+        t0 = time.perf_counter()
+        prev_plan = None if self._prev is None else (self._prev.plan_x, self._prev.plan_u)
+        problem = build_problem(self.params, self.settings, plant_x, W0, x_ref, tire=self.tire, bank=bank,
+                                kappa=kappa, y_ref=y_ref, psi_ref=psi_ref, previous_plan=prev_plan)
+        t1 = time.perf_counter()
+        if self._K is None or self.refresh_gain:
+            self._K = stabilizing_gain(problem)
+        qp = build_qp(problem, K=self._K)
+        t2 = time.perf_counter()
+        warm = warm_y = None
+        prev = self._prev.solution if self._prev is not None else None
+        if prev is not None and prev.z is not None and prev.z.shape[0] == qp.structure.n_z:
+            u_w = np.vstack([self._prev.plan_u[1:], self._prev.plan_u[-1:]])
+            s_w = np.vstack([self._prev.slack[1:], self._prev.slack[-1:]])
+            warm = np.concatenate([to_decisions(qp, u_w), s_w.ravel()])
+            if prev.y is not None:
+                warm_y = shift_duals(qp.structure, prev.y)
+        sol = self.backend.solve(qp, warm_x=warm, warm_y=warm_y)
+        t3 = time.perf_counter()
+        flags = []
+        if sol.status == "optimal" or sol.status == "inaccurate":
+            if sol.status == "inaccurate":
+                flags.append("inaccurate")
+            u_plan, slack = sol.u, sol.slack
+        else:
+            flags.append("fallback")
+            u_plan = self._fallback(problem)
+            slack = problem.violation(problem.simulate(u_plan)[1:])
+        X = problem.simulate(u_plan)
+        scale = np.maximum(np.maximum(np.abs(problem.h_lb), np.abs(problem.h_ub)), 1e-12)
+        if slack.size and np.max(slack / scale) > SLACK_FLAG:
+            flags.append("slack")
+        increment = problem.G @ u_plan[0]
+        result = StepResult(
+            command=problem.W0 + increment, increment=increment, plan_u=u_plan, plan_x=X, status=sol.status,
+            flags=tuple(flags), iterations=sol.iterations, solve_time=sol.solve_time, step_time=t3 - t0,
+            timings={"build": t1 - t0, "condense": t2 - t1, "solve": t3 - t2}, slack=slack,
+            max_slack={name: float(slack[:, i].max(initial=0.0)) for i, name in enumerate(problem.constraint_names)},
+            cost=problem.cost(u_plan), problem=problem, solution=sol if "fallback" not in flags else None,
+        )
+        self._prev = result
+        return result
+
+    def _fallback(self, problem: MPCProblem) -> np.ndarray:
+        """The previous plan shifted by one step (re-expressed about the new W0), clipped to the bounds."""
+        if self._prev is None:
+            return np.zeros((problem.N, problem.m))
+        prev = self._prev
+        # previous absolute commands W0_prev + G u_prev[j+1], as decisions about the new W0
+        absolute = prev.problem.W0 + prev.plan_u[1:] @ prev.problem.G.T
+        absolute = np.vstack([absolute, absolute[-1:]])
+        u = np.linalg.lstsq(problem.G, (absolute - problem.W0).T, rcond=None)[0].T
+        return np.clip(u, problem.u_lb, problem.u_ub)
+

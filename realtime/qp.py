@@ -1,0 +1,268 @@
+"""The condensed QP of one MPC step, with a sparsity pattern fixed per shape.
+
+Model card
+----------
+Decisions z = [v (N m), s (N c)]: v the (pre-stabilized) condensed inputs,
+s >= 0 the violation each stage's state constraint may take (exact L1 penalty
+rho per unit; a plan that cannot meet a constraint minimizes its weighted total
+violation).  Per-stage slacks keep the coupling local, which ADMM needs: one
+horizon-wide slack per constraint took OSQP 5-10 times as many iterations, and
+two slacks per row (s_hi, s_lo, the dense block stored once) 4-6 times.
+With X = Su v + e, U = Tv v + t (e, t the free response; Tv = I without
+pre-stabilization), Qbar = blockdiag(Q, ..., Q, P), Rbar = blockdiag(R):
+
+    min 1/2 z' Hq z + g' z,   Hq_vv = 2 (Su' Qbar Su + Tv' Rbar Tv),
+                              g_v = 2 (Su' Qbar (e - Xref) + Tv' Rbar t),  g_s = rho
+    s.t.  u_lb - t <= Tv v <= u_ub - t
+          Hbar Su v - s <= h_ub - Hbar e
+          Hbar Su v + s >= h_lb - Hbar e
+          s >= 0
+
+Tv and Hbar Su are block lower triangular; their patterns (and Hq's dense
+upper triangle) are fixed for given (N, m, c), so a persistent solver updates
+values only.  1/2 z'Hq z + g'z + const equals the problem's cost.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+import scipy.sparse as sp
+
+from .condense import Condensed, condense
+
+INF = np.inf
+STATUSES = ("optimal", "inaccurate", "infeasible", "max_iter", "time_limit", "error")
+
+
+@dataclass(frozen=True)
+class Structure:
+    """Fixed sparsity of the QP for one (N, m, c).
+
+    ``P_pattern`` (upper triangle, CSC) and ``A_pattern`` (CSC) hold ones.
+    ``P_map`` and ``A_map`` index a flat source vector of the changing blocks
+    (see :meth:`CondensedQP.P_values`, :meth:`CondensedQP.A_values`) in CSC
+    order, so one gather yields the values a persistent solver is updated with.
+    """
+
+    N: int
+    m: int
+    c: int
+    P_pattern: sp.csc_matrix
+    A_pattern: sp.csc_matrix
+    P_map: np.ndarray
+    A_map: np.ndarray
+
+    @property
+    def n_z(self) -> int:
+        """Number of QP variables."""
+        return self.N * (self.m + self.c)
+
+    @property
+    def n_rows(self) -> int:
+        """Number of QP constraint rows."""
+        return self.N * (self.m + 3 * self.c)
+
+
+@lru_cache(maxsize=32)
+def structure(N: int, m: int, c: int) -> Structure:
+    """The fixed QP pattern for horizon N, m decisions and c state constraints per stage.
+
+    Source vectors: P values come from ``[Hvv.ravel(), 0]``; A values from
+    ``[Tv.ravel(), HSu.ravel(), -1, +1]``.
+    """
+    nu, nc = N * m, N * c
+    nz = nu + nc
+    # P: position ids into [Hvv (nu*nu), zero]
+    P_ids = np.full((nz, nz), -1)
+    P_ids[:nu, :nu] = np.arange(nu * nu).reshape(nu, nu)
+    P_ids[np.tril_indices(nz, -1)] = -1
+    P_ids[nu:, nu:][np.diag_indices(nc)] = nu * nu   # structural zeros on the slack diagonal
+    # A: ids into [Tv (nu*nu), HSu (nc*nu), minus_one, plus_one]
+    tv_mask = np.kron(np.tril(np.ones((N, N))), np.ones((m, m))) > 0
+    h_mask = np.kron(np.tril(np.ones((N, N))), np.ones((c, m))) > 0
+    tv_ids = np.where(tv_mask, np.arange(nu * nu).reshape(nu, nu), -1)
+    h_ids = np.where(h_mask, nu * nu + np.arange(nc * nu).reshape(nc, nu), -1)
+    minus, plus = nu * nu + nc * nu, nu * nu + nc * nu + 1
+    eye_minus = np.where(np.eye(nc) > 0, minus, -1)
+    eye_plus = np.where(np.eye(nc) > 0, plus, -1)
+    A_ids = np.full((nu + 3 * nc, nz), -1)
+    A_ids[:nu, :nu] = tv_ids
+    A_ids[nu:nu + nc, :nu] = h_ids
+    A_ids[nu:nu + nc, nu:] = eye_minus
+    A_ids[nu + nc:nu + 2 * nc, :nu] = h_ids
+    A_ids[nu + nc:nu + 2 * nc, nu:] = eye_plus
+    A_ids[nu + 2 * nc:, nu:] = eye_plus
+
+    def pattern(ids):
+        rows, cols = np.nonzero(ids >= 0)
+        order = np.lexsort((rows, cols))            # CSC: by column, then row
+        rows, cols = rows[order], cols[order]
+        M = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=ids.shape)
+        M.sort_indices()
+        return M, ids[rows, cols]
+
+    Pc, P_map = pattern(P_ids)
+    Ac, A_map = pattern(A_ids)
+    return Structure(N, m, c, Pc, Ac, P_map, A_map)
+
+
+@dataclass
+class CondensedQP:
+    """Numeric data of one step's QP (its changing blocks) plus its fixed structure."""
+
+    structure: Structure
+    Hvv: np.ndarray         # (N m, N m) Hessian block of v (the rest is 0)
+    g: np.ndarray
+    Tv: np.ndarray          # input rows
+    HSu: np.ndarray         # state-constraint rows in v
+    lower: np.ndarray
+    upper: np.ndarray
+    constant: float
+    condensed: Condensed
+    free: np.ndarray        # free response e (N n)
+    free_u: np.ndarray      # free input response t (N m)
+
+    def P_values(self) -> np.ndarray:
+        """Upper-triangle Hessian values in the structure's CSC order."""
+        return np.append(self.Hvv.ravel(), 0.0)[self.structure.P_map]
+
+    def A_values(self) -> np.ndarray:
+        """Constraint values in the structure's CSC order."""
+        src = np.concatenate([self.Tv.ravel(), self.HSu.ravel(), (-1.0, 1.0)])
+        return src[self.structure.A_map]
+
+    @property
+    def H(self) -> np.ndarray:
+        """Dense symmetric Hessian (n_z, n_z)."""
+        st = self.structure
+        H = np.zeros((st.n_z, st.n_z))
+        nu = st.N * st.m
+        H[:nu, :nu] = self.Hvv
+        return H
+
+    @property
+    def A(self) -> np.ndarray:
+        """Dense constraint matrix (n_rows, n_z)."""
+        M = self.structure.A_pattern.copy()
+        M.data = self.A_values()
+        return M.toarray()
+
+    def objective(self, z: np.ndarray) -> float:
+        """Full cost of z including the constant (equals the problem's cost)."""
+        nu = self.Hvv.shape[0]
+        v = z[:nu]
+        return float(0.5 * v @ self.Hvv @ v + self.g @ z + self.constant)
+
+
+@dataclass
+class QPSolution:
+    """One QP solve.
+
+    Attributes
+    ----------
+    u : ndarray (N, m)
+        Decisions (increments of the active actuators).
+    slack : ndarray (N, c)
+        Violation the plan accepts per stage and state constraint, physical units.
+    status : str
+        One of ``STATUSES``; ``raw_status`` is the backend's own text.
+    iterations : int
+    solve_time : float
+        Solver time [s] as the backend reports it (wall time where it does not).
+    objective : float
+        Cost of the returned point (problem cost, constant included).
+    """
+
+    u: np.ndarray
+    slack: np.ndarray
+    status: str
+    raw_status: str
+    iterations: int
+    solve_time: float
+    objective: float
+    z: np.ndarray = field(repr=False, default=None)
+    y: np.ndarray = field(repr=False, default=None)
+
+    @property
+    def ok(self) -> bool:
+        """True only for a solve the backend called optimal."""
+        return self.status == "optimal"
+
+
+def build_qp(problem, condensed: Condensed | None = None, K: np.ndarray | None = None) -> CondensedQP:
+    """Condense ``problem`` (a :class:`vehicle.problem.MPCProblem`) and assemble its QP.
+
+    ``K`` (m, n) pre-stabilizes the condensing (see :mod:`realtime.condense`).
+    """
+    cd = condensed or condense(problem, K)
+    N, n, m = problem.N, problem.n, problem.m
+    c = len(problem.constraint_names)
+    st = structure(N, m, c)
+    nu, nc = N * m, N * c
+    e, t = cd.free_response(problem.x0, problem.W0, problem.bank, problem.kappa)
+    Su, Tv = cd.Su, cd.Tv
+    r = e - problem.x_ref.ravel()
+    # Qbar Su and Qbar r block by block (Q on stages 1..N-1, P on N)
+    Su3 = Su.reshape(N, n, nu)
+    QSu = problem.Q @ Su3
+    QSu[-1] = problem.P @ Su3[-1]
+    r2 = r.reshape(N, n)
+    Qr = r2 @ problem.Q.T
+    Qr[-1] = problem.P @ r2[-1]
+    Rbar = np.kron(np.eye(N), problem.R)
+    Hvv = 2 * (Su.T @ QSu.reshape(N * n, nu) + Tv.T @ (Rbar @ Tv))
+    g = np.empty(st.n_z)
+    Rt = Rbar @ t
+    g[:nu] = 2 * (Su.T @ Qr.ravel() + Tv.T @ Rt)
+    g[nu:] = np.tile(problem.rho, N)
+    constant = float(r @ Qr.ravel() + t @ Rt)
+    HSu = (problem.H @ Su3).reshape(nc, nu)
+    He = ((r2 + problem.x_ref) @ problem.H.T).ravel()
+    inf = np.full(nc, INF)
+    lo = np.concatenate([np.tile(problem.u_lb, N) - t, -inf, np.tile(problem.h_lb, N) - He, np.zeros(nc)])
+    hi = np.concatenate([np.tile(problem.u_ub, N) - t, np.tile(problem.h_ub, N) - He, inf, inf])
+    return CondensedQP(st, Hvv, g, Tv, HSu, lo, hi, constant, cd, e, t)
+
+
+def unpack(qp: CondensedQP, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(u (N, m), slack (c,)) from a QP point: the inputs U = Tv v + t, not v."""
+    st = qp.structure
+    nu = st.N * st.m
+    u = qp.condensed.Tv @ z[:nu] + qp.free_u
+    return u.reshape(st.N, st.m), np.maximum(z[nu:], 0.0).reshape(st.N, st.c)
+
+
+def shift_duals(st: Structure, y: np.ndarray) -> np.ndarray:
+    """Row multipliers moved one stage ahead (last stage repeated), block by block."""
+    blocks = [(st.N, st.m)] + [(st.N, st.c)] * 3
+    out, i = [], 0
+    for N, w in blocks:
+        b = y[i:i + N * w].reshape(N, w)
+        out.append(np.vstack([b[1:], b[-1:]]).ravel())
+        i += N * w
+    return np.concatenate(out)
+
+
+def to_decisions(qp: CondensedQP, u: np.ndarray) -> np.ndarray:
+    """v with Tv v + t = u (inverts the pre-stabilized input map; lower triangular)."""
+    from scipy.linalg import solve_triangular
+    return solve_triangular(qp.condensed.Tv, np.ravel(u) - qp.free_u, lower=True)
+
+
+def stabilizing_gain(problem) -> np.ndarray:
+    """LQR gain (m, n) of the first stage's (A, B) under the problem's Q, R (for pre-stabilization)."""
+    from scipy.linalg import solve_discrete_are
+    A, B = problem.A[0], problem.B[0]
+    Q = problem.Q + 1e-9 * np.eye(problem.n)  # detectability of states the cost ignores
+    X = solve_discrete_are(A, B, Q, problem.R)
+    return np.linalg.solve(problem.R + B.T @ X @ B, B.T @ X @ A)
+
+
+def solve_problem(problem, backend: str = "osqp", prestabilize: bool = True, **options) -> QPSolution:
+    """Condense and solve one problem with a fresh backend (for cross-checks)."""
+    from .backends import make_backend
+    solver = make_backend(backend, **options)
+    K = stabilizing_gain(problem) if prestabilize else None
+    return solver.solve(build_qp(problem, K=K))

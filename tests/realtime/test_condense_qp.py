@@ -1,0 +1,105 @@
+"""Condensing and the QP against step-by-step simulation and the LQR oracle."""
+import numpy as np
+import pytest
+from scipy.linalg import solve_discrete_are
+
+import vehicle as V
+from realtime.condense import condense
+from realtime.qp import build_qp, solve_problem, stabilizing_gain, to_decisions, unpack
+from tests.tolerances import TOL
+from vehicle.problem import build_problem, paper_settings
+
+
+def _problem(name, linearization="paper", **changes):
+    p = V.load_vehicle(name)
+    plant = V.Plant(p, V.make_tire(p))
+    if name == "general_ev":
+        x = plant.state_vector(u=22.2, v_y=0.2, r=0.1, phi=0.01)
+        W0 = np.array([0, 0, 0, 0, 100, 0, 100, 0.0])
+        ref = np.array([0, 0.3, 0, 0, *(4 * [22.2 / p.R_w])])
+    else:
+        x = plant.state_vector(u=50.0, y=0.5, psi=0.01, v_y=0.2, r=0.05, phi=0.002)
+        W0 = np.zeros(8)
+        W0[1] = W0[3] = 0.01
+        ref = np.zeros(6 if changes.get("path_model") else 5)
+    s = paper_settings(p, linearization=linearization, **changes)
+    prob = build_problem(p, s, x, W0, ref, bank=0.1, kappa=np.linspace(0, 0.002, s.N))
+    if linearization == "trajectory":  # give it a previous plan so the stages really differ
+        rng = np.random.default_rng(0)
+        u_prev = rng.normal(size=(s.N, prob.m)) * 0.01
+        prob = build_problem(p, s, x, W0, ref, bank=0.1, kappa=np.linspace(0, 0.002, s.N),
+                             previous_plan=(prob.simulate(u_prev), u_prev))
+    return p, prob
+
+
+@pytest.mark.parametrize("case", [("general_ev", "paper", {}), ("dallara_av21", "paper", {}),
+                                  ("dallara_av21", "trajectory", {"path_model": True}),
+                                  ("general_ev", "trajectory", {})])
+@pytest.mark.parametrize("prestab", [False, True])
+def test_condensed_prediction_equals_stepwise_simulation(case, prestab):
+    name, lin, changes = case
+    _, prob = _problem(name, lin, **changes)
+    if lin == "trajectory":
+        assert not prob.info["time_invariant"] and not np.allclose(prob.A[1], prob.A[-1])
+    K = stabilizing_gain(prob) if prestab else None
+    cd = condense(prob, K)
+    rng = np.random.default_rng(1)
+    v = rng.normal(size=prob.N * prob.m) * 0.05
+    U = cd.inputs(prob.x0, v, prob.W0, prob.bank, prob.kappa).reshape(prob.N, prob.m)
+    if K is not None:  # U really is the pre-stabilized feedback plus v
+        X_sim = prob.simulate(U)
+        assert np.allclose(U, -X_sim[:-1] @ K.T + v.reshape(prob.N, prob.m), atol=1e-12, rtol=0)
+    X_cond = cd.predict(prob.x0, v, prob.W0, prob.bank, prob.kappa).reshape(prob.N, prob.n)
+    X_step = prob.simulate(U)[1:]
+    scale = np.abs(X_step).max(axis=0) + 1e-12
+    assert np.max(np.abs(X_cond - X_step) / scale) < TOL["condense"]
+
+
+@pytest.mark.parametrize("name", ["dallara_av21", "general_ev"])
+@pytest.mark.parametrize("prestab", [False, True])
+def test_first_move_equals_lqr_gain(name, prestab):
+    """Constraints inactive and P = DARE: MPC's first move is the LQR law -K x0."""
+    p = V.load_vehicle(name)
+    speed = 50.0 if name == "dallara_av21" else 22.2
+    op_x = V.Plant(p, V.make_tire(p)).state_vector(u=speed)
+    s = paper_settings(p, P="dare", constraints=(), N=30, friction_circle=False)
+    n = 5 if name == "dallara_av21" else 8
+    x0 = op_x.copy()
+    rng = np.random.default_rng(4)
+    states = V.plant_states(p)
+    for key, scale in (("v_y", 0.01), ("r", 0.002), ("phi", 1e-4), ("y", 0.02)):
+        if key in states:
+            x0[states.index(key)] += scale * rng.normal()
+    ref = np.zeros(n)
+    if name == "general_ev":
+        ref[4:] = op_x[states.index("omega_fl")]
+    prob = build_problem(p, s, x0, np.zeros(8), ref)
+    # straight-line linearization: no affine terms, so LQR about the reference applies
+    Ad, Bd = prob.A[0], prob.B[0]
+    X = solve_discrete_are(Ad, Bd, prob.Q, prob.R)
+    K = np.linalg.solve(prob.R + Bd.T @ X @ Bd, Bd.T @ X @ Ad)
+    c = prob.affine()[0]
+    # with a reference x_r that is an equilibrium of the model (A x_r + c = x_r)
+    assert np.allclose(Ad @ ref + c, ref, atol=1e-9)
+    sol = solve_problem(prob, "osqp", prestabilize=prestab, eps_abs=1e-11, eps_rel=1e-11)
+    assert sol.ok
+    u_lqr = -K @ (prob.x0 - ref)
+    assert np.all((u_lqr > prob.u_lb) & (u_lqr < prob.u_ub))
+    assert np.abs(u_lqr).max() > 1e-3                    # a real move, not a trivial zero
+    assert np.max(np.abs(sol.u[0] - u_lqr)) < TOL["lqr"] * max(1.0, np.abs(u_lqr).max()), (sol.u[0], u_lqr)
+
+
+def test_qp_objective_equals_problem_cost_and_decision_map_inverts():
+    _, prob = _problem("dallara_av21", path_model=True)
+    qp = build_qp(prob, K=stabilizing_gain(prob))
+    rng = np.random.default_rng(2)
+    u = rng.normal(size=(prob.N, prob.m)) * 0.02
+    v = to_decisions(qp, u)
+    X = prob.simulate(u)[1:]
+    s = prob.violation(X)
+    z = np.concatenate([v, s.ravel()])
+    assert np.allclose(unpack(qp, z)[0], u, atol=1e-13)
+    assert qp.objective(z) == pytest.approx(prob.cost(u), rel=1e-11)
+    # the QP's rows hold z exactly where the physics says: violated rows need their slack
+    rows = qp.A @ z
+    assert np.all(rows >= qp.lower - 1e-9) and np.all(rows <= qp.upper + 1e-9)

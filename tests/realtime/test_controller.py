@@ -1,0 +1,118 @@
+"""The realtime controller: infeasible problems, backend agreement, budgets and fallback."""
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+import vehicle as V
+from realtime import BACKENDS, RealtimeMPC
+from realtime.condense import condense
+from realtime.qp import solve_problem
+from vehicle.problem import build_problem, paper_settings
+
+
+def _dallara_case(r0=0.05, **changes):
+    p = V.load_vehicle("dallara_av21")
+    plant = V.Plant(p, V.make_tire(p))
+    x = plant.state_vector(u=50.0, y=0.5, psi=0.01, v_y=0.2, r=r0)
+    s = paper_settings(p, path_model=True, **changes)
+    return p, s, x
+
+
+def _min_violation_lp(prob):
+    """Least weighted total violation sum rho s over plans meeting the input bounds (HiGHS LP)."""
+    cd = condense(prob)                      # plain condensing, no pre-stabilization
+    N, m, c = prob.N, prob.m, len(prob.constraint_names)
+    e = cd.free_response(prob.x0, prob.W0, prob.bank, prob.kappa)[0]
+    HSu = np.einsum("ij,kjl->kil", prob.H, cd.Su.reshape(N, prob.n, N * m)).reshape(N * c, N * m)
+    He = (e.reshape(N, prob.n) @ prob.H.T).ravel()
+    I = np.eye(N * c)
+    A_ub = np.block([[HSu, -I], [-HSu, -I]])
+    b_ub = np.concatenate([np.tile(prob.h_ub, N) - He, He - np.tile(prob.h_lb, N)])
+    cost = np.concatenate([np.zeros(N * m), np.tile(prob.rho, N)])
+    bounds = [(lo, hi) for lo, hi in zip(np.tile(prob.u_lb, N), np.tile(prob.u_ub, N))] + [(0, None)] * (N * c)
+    res = linprog(cost, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    assert res.status == 0
+    return res.fun
+
+
+def test_infeasible_problem_returns_least_violating_plan_flagged():
+    # a yaw rate of 0.5 rad/s at 50 m/s (bound 0.196) cannot be brought inside at once
+    p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)
+    mpc = RealtimeMPC(p, s, tol=1e-9)
+    res = mpc.step(x, np.zeros(8), np.zeros(6))
+    assert res.status == "optimal" and "slack" in res.flags and "fallback" not in res.flags
+    assert res.max_slack["yaw_rate"] > 0.05
+    # the plan's weighted slack equals the least violation any plan can achieve
+    used = float(np.sum(res.slack * res.problem.rho))
+    least = _min_violation_lp(res.problem)
+    assert used == pytest.approx(least, rel=1e-6)
+    # and the reported slack is the plan's actual predicted violation
+    assert np.allclose(res.slack, res.problem.violation(res.plan_x[1:]), atol=1e-7)
+
+
+def test_feasible_problem_uses_no_slack():
+    p, s, x = _dallara_case()
+    res = RealtimeMPC(p, s).step(x, np.zeros(8), np.zeros(6))
+    assert res.status == "optimal" and res.flags == () and max(res.max_slack.values()) < 1e-7
+
+
+@pytest.mark.parametrize("case", ["dallara", "ev"])
+def test_all_backends_agree_on_first_input(case):
+    if case == "dallara":
+        p, s, x = _dallara_case(r0=0.12)
+        W0, ref = np.zeros(8), np.zeros(6)
+    else:
+        p = V.load_vehicle("general_ev")
+        s = paper_settings(p)
+        x = V.Plant(p, V.make_tire(p)).state_vector(u=22.2, r=0.05)
+        W0 = np.array([0, 0, 0, 0, 100, 0, 100, 0.0])
+        ref = np.array([0, 0.3, 0, 0, *(4 * [22.2 / p.R_w])])
+    prob = build_problem(p, s, x, W0, ref)
+    sols = {b: solve_problem(prob, b, **({"eps_abs": 1e-9, "eps_rel": 1e-9} if b == "osqp" else {"tol": 1e-9}))
+            for b in BACKENDS}
+    span = prob.u_ub - prob.u_lb
+    base = sols["osqp"]
+    for name, sol in sols.items():
+        assert sol.status == "optimal", (name, sol.raw_status)
+        # stated tolerance: 1e-6 of each input's bound range, relative cost 1e-7
+        assert np.max(np.abs(sol.u[0] - base.u[0]) / span) < 1e-6, (name, sol.u[0], base.u[0])
+        assert sol.objective == pytest.approx(base.objective, rel=1e-7), name
+
+
+def test_iteration_budget_falls_back_to_shifted_plan(capfd):
+    p, s, x = _dallara_case(r0=0.1)
+    mpc = RealtimeMPC(p, s)
+    first = mpc.step(x, np.zeros(8), np.zeros(6))
+    assert first.status == "optimal"
+    mpc.backend.settings["max_iter"] = 1
+    mpc.backend._solver.update_settings(max_iter=1)
+    second = mpc.step(x, first.command, np.zeros(6))
+    assert second.status == "max_iter" and "fallback" in second.flags
+    # the fallback applies the previous plan's second move
+    expected = first.problem.W0 + first.problem.G @ first.plan_u[1]
+    assert np.allclose(second.command, expected, atol=1e-12)
+    out = capfd.readouterr()
+    assert out.out == "" and out.err == ""   # OSQP and qpOASES print nothing
+
+
+def test_step_reports_timing_and_iterations():
+    p, s, x = _dallara_case()
+    res = RealtimeMPC(p, s).step(x, np.zeros(8), np.zeros(6))
+    assert res.iterations > 0 and 0 < res.solve_time <= res.step_time
+    assert set(res.timings) == {"build", "condense", "solve"}
+
+
+def test_bad_settings_are_refused():
+    p = V.load_vehicle("dallara_av21")
+    with pytest.raises(ValueError, match="N must be"):
+        paper_settings(p, N=0)
+    with pytest.raises(ValueError, match="unknown constraint"):
+        paper_settings(p, constraints=("rollover_idx",))
+    with pytest.raises(ValueError, match="R must be positive"):
+        paper_settings(p, R=(0.0,))
+    s = paper_settings(p)
+    x = V.Plant(p, V.make_tire(p)).state_vector(u=50.0)
+    with pytest.raises(ValueError, match="Q has 5 weights"):
+        build_problem(p, paper_settings(p, path_model=True, Q=(1, 1, 1, 1, 1)), x, np.zeros(8), np.zeros(6))
+    with pytest.raises(ValueError, match="not finite"):
+        build_problem(p, s, x * np.nan, np.zeros(8), np.zeros(5))

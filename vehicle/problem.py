@@ -1,0 +1,414 @@
+"""The solver-agnostic MPC problem both controllers consume (paper Section III).
+
+Model card
+----------
+At step k the controller sees the plant state, the held actuation W0 and a
+reference.  It solves, over stages j = 0..N-1,
+
+    min  sum_{j=1}^{N-1} |x_j - xr_j|_Q^2 + |x_N - xr_N|_P^2 + sum_j |u_j|_R^2
+         + sum_{j=1}^{N} rho . s_j
+    s.t. x_{j+1} = A_j x_j + B_j u_j + Ed_j W0 + Dd_j + Cphi_j bank + Ckap_j kappa_j
+         u_lb <= u_j <= u_ub,   h_lb - s_j <= H x_j <= h_ub + s_j,   s_j >= 0
+
+with decisions u = the active actuator increments (U = G u), and state
+constraints softened by exact-penalty (L1) slacks s_j, in the constraint's
+physical unit, rho per unit.  ``linearization="paper"`` linearizes the tires once at
+the current state and holds them (A_j, B_j equal); ``"trajectory"`` linearizes
+at each stage of the previous plan shifted by one step (an LTV model).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from .derived import (check_speed, friction_circle_torque, rollover_coefficients, wheel_speed_bounds,
+                      yaw_rate_bound)
+from .discretize import METHODS, discretize
+from .geometry import ACTUATORS, WHEELS
+from .models import VARIANTS, ACTUATOR_CONFIGS, linear_model, model_state, operating_point
+from .models import vhs
+from .params import VehicleParams
+from .plant import plant_states
+
+LINEARIZATIONS = ("paper", "trajectory")
+CONSTRAINTS = ("rear_slip", "yaw_rate", "rollover", "wheel_speed")
+
+
+class SettingsError(ValueError):
+    """An MPC setting is missing or out of range."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MPCSettings:
+    """Horizon, weights, actuators and constraints of one MPC.
+
+    Parameters
+    ----------
+    N : int
+        Horizon length [steps].
+    dt : float
+        Sample time [s].
+    Q : tuple of float
+        Diagonal state weights, in the model's state order.
+    R : tuple of float
+        Diagonal weights on the decision increments (one per decision).
+    P : str or tuple of float
+        Terminal weight: ``"Q"``, ``"dare"`` (LQR cost-to-go of the first
+        stage's model), or a diagonal.
+    actuators : str
+        T_w configuration (``torque_vectoring``, ``front_steer``, ``all``).
+    tie_front_steer : bool
+        Both front wheels steer by one decision ``steer_front``.
+    linearization : str
+        ``"paper"`` or ``"trajectory"``.
+    variant : str
+        ``"corrected"`` or ``"paper"`` model equations.
+    discretization : str
+        ``"zoh"`` or ``"euler"``.
+    path_model : bool
+        VHS only: the 6-state path-tracking model.
+    constraints : tuple of str
+        State constraints used, from ``CONSTRAINTS``.
+    friction_circle : bool
+        Bound wheel torques by the friction circle (MODEL_NOTES 4).
+    slack_penalty : float
+        Exact-penalty weight rho per unit of violation, relative to each
+        constraint's bound (so rho = 1e4 charges 1e4 for violating by the
+        whole bound).
+    """
+
+    N: int
+    dt: float
+    Q: tuple
+    R: tuple
+    P: object = "Q"
+    actuators: str = "front_steer"
+    tie_front_steer: bool = True
+    linearization: str = "paper"
+    variant: str = "corrected"
+    discretization: str = "zoh"
+    path_model: bool = False
+    constraints: tuple = ("rear_slip", "yaw_rate")
+    friction_circle: bool = True
+    slack_penalty: float = 1e5
+
+    def __post_init__(self):
+        if not (isinstance(self.N, int) and 1 <= self.N <= 500):
+            raise SettingsError(f"N must be an integer in 1..500, got {self.N!r}")
+        if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and 0 < self.dt <= 1):
+            raise SettingsError(f"dt must be in (0, 1] s, got {self.dt!r}")
+        for name in ("Q", "R"):
+            vals = np.asarray(getattr(self, name), dtype=float)
+            if vals.ndim != 1 or not np.all(np.isfinite(vals)) or np.any(vals < 0):
+                raise SettingsError(f"{name} must be a list of finite non-negative weights, got {getattr(self, name)!r}")
+        if np.any(np.asarray(self.R, float) <= 0):
+            raise SettingsError(f"R must be positive (the QP must be strictly convex in the inputs), got {self.R!r}")
+        if isinstance(self.P, str):
+            if self.P not in ("Q", "dare"):
+                raise SettingsError(f"P must be 'Q', 'dare' or a list of weights, got {self.P!r}")
+        else:
+            vals = np.asarray(self.P, dtype=float)
+            if vals.ndim != 1 or not np.all(np.isfinite(vals)) or np.any(vals < 0):
+                raise SettingsError(f"P must be 'Q', 'dare' or finite non-negative weights, got {self.P!r}")
+        checks = (("actuators", ACTUATOR_CONFIGS), ("linearization", LINEARIZATIONS), ("variant", VARIANTS),
+                  ("discretization", METHODS))
+        for name, allowed in checks:
+            if getattr(self, name) not in allowed:
+                raise SettingsError(f"{name} must be one of {tuple(allowed)}, got {getattr(self, name)!r}")
+        bad = set(self.constraints) - set(CONSTRAINTS)
+        if bad:
+            raise SettingsError(f"unknown constraint(s) {sorted(bad)}; known: {CONSTRAINTS}")
+        if not (self.slack_penalty > 0 and math.isfinite(self.slack_penalty)):
+            raise SettingsError(f"slack_penalty must be positive, got {self.slack_penalty!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MPCProblem:
+    """Discrete stage data of one MPC step; see the module card for the problem.
+
+    Shapes: n states, m decisions, c state-constraint rows, N stages.
+    ``A (N,n,n)``, ``B (N,n,m)``, ``Ed (N,n,8)``, ``Dd, Cphi, Ckap (N,n)``,
+    ``x0 (n)``, ``x_ref (N,n)`` for stages 1..N, ``Q, P (n,n)``, ``R (m,m)``,
+    ``u_lb, u_ub (m)``, ``H (c,n)``, ``h_lb, h_ub (c)``, ``rho (c)``,
+    ``G (8,m)`` with U = G u, ``W0 (8)``, ``kappa (N)``.
+    """
+
+    states: tuple
+    decisions: tuple
+    constraint_names: tuple
+    N: int
+    dt: float
+    A: np.ndarray
+    B: np.ndarray
+    Ed: np.ndarray
+    Dd: np.ndarray
+    Cphi: np.ndarray
+    Ckap: np.ndarray
+    x0: np.ndarray
+    x_ref: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    P: np.ndarray
+    u_lb: np.ndarray
+    u_ub: np.ndarray
+    H: np.ndarray
+    h_lb: np.ndarray
+    h_ub: np.ndarray
+    rho: np.ndarray
+    G: np.ndarray
+    W0: np.ndarray
+    bank: float = 0.0
+    kappa: np.ndarray = field(default=None)
+    info: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        """Number of decisions per stage."""
+        return len(self.decisions)
+
+    def affine(self) -> np.ndarray:
+        """c_j (N, n): the constant part of each stage's dynamics."""
+        return (np.einsum("kij,j->ki", self.Ed, self.W0) + self.Dd + self.Cphi * self.bank
+                + self.Ckap * self.kappa[:, None])
+
+    def simulate(self, u: np.ndarray) -> np.ndarray:
+        """Predicted states (N+1, n) from x0 under decisions u (N, m), stage by stage."""
+        c = self.affine()
+        X = [self.x0]
+        for j in range(self.N):
+            X.append(self.A[j] @ X[-1] + self.B[j] @ u[j] + c[j])
+        return np.array(X)
+
+    def cost(self, u: np.ndarray) -> float:
+        """Objective value of decisions u (N, m) with the least slacks they need."""
+        X = self.simulate(u)[1:]
+        E = X - self.x_ref
+        J = sum(e @ self.Q @ e for e in E[:-1]) + E[-1] @ self.P @ E[-1]
+        J += sum(v @ self.R @ v for v in u)
+        return float(J + np.sum(self.violation(X) * self.rho))
+
+    def violation(self, X: np.ndarray) -> np.ndarray:
+        """Constraint violation (N, c) in physical units of predicted states X (N, n)."""
+        h = X @ self.H.T
+        return np.maximum(0.0, np.maximum(h - self.h_ub, self.h_lb - h))
+
+    def full_increment(self, u0: np.ndarray) -> np.ndarray:
+        """The 8-actuator increment U = G u of one stage's decisions."""
+        return self.G @ u0
+
+
+def decision_map(settings: MPCSettings) -> tuple[tuple, np.ndarray]:
+    """(names, G): decision names and the 8 x m map U = G u for the active actuators."""
+    active = [a for a in ACTUATORS if a in ACTUATOR_CONFIGS[settings.actuators]]
+    names, cols = [], []
+    tie = settings.tie_front_steer and "steer_fl" in active and "steer_fr" in active
+    for a in active:
+        if tie and a == "steer_fr":
+            continue
+        col = np.zeros(8)
+        col[ACTUATORS.index(a)] = 1.0
+        if tie and a == "steer_fl":
+            col[ACTUATORS.index("steer_fr")] = 1.0
+            a = "steer_front"
+        names.append(a)
+        cols.append(col)
+    if not cols:
+        raise SettingsError(f"actuator configuration {settings.actuators!r} leaves the controller no input")
+    return tuple(names), np.column_stack(cols)
+
+
+def plant_state_from_model(p: VehicleParams, states: tuple, x_model: np.ndarray, speed: float) -> np.ndarray:
+    """A plant state (pose zero) carrying a model state's lateral, yaw and roll values."""
+    names = plant_states(p)
+    roll = vhs.ROLL_SIGN if p.model == "vhs" else 1.0
+    vals = dict(zip(states, x_model))
+    x = dict.fromkeys(names, 0.0)
+    x["u"] = speed
+    for s in ("v_y", "r"):
+        x[s] = vals[s]
+    x["phi"], x["phi_dot"] = roll * vals["phi"], roll * vals["phi_dot"]
+    for w in WHEELS:
+        key = f"omega_{w}"
+        if key in x:
+            x[key] = vals.get(key, speed / p.R_w)
+    return np.array([x[n] for n in names])
+
+
+def _constraint_rows(p: VehicleParams, settings: MPCSettings, states: tuple, u: float):
+    idx = {s: i for i, s in enumerate(states)}
+    n = len(states)
+    rows, lo, hi, names = [], [], [], []
+
+    def add(name, coeffs, bound_lo, bound_hi):
+        row = np.zeros(n)
+        for s, c in coeffs.items():
+            row[idx[s]] = c
+        rows.append(row)
+        lo.append(bound_lo)
+        hi.append(bound_hi)
+        names.append(name)
+
+    if "rear_slip" in settings.constraints:
+        add("rear_slip", {"v_y": -1.0 / u, "r": p.l_r / u}, -p.alpha_max, p.alpha_max)
+    if "yaw_rate" in settings.constraints:
+        r_max = yaw_rate_bound(p, u)
+        add("yaw_rate", {"r": 1.0}, -r_max, r_max)
+    if "rollover" in settings.constraints:
+        c1, c2 = rollover_coefficients(p)
+        roll = vhs.ROLL_SIGN if p.model == "vhs" else 1.0
+        add("rollover", {"phi": roll * c1, "phi_dot": roll * c2}, -p.RI_max, p.RI_max)
+    if "wheel_speed" in settings.constraints:
+        if p.model != "general_ev":
+            raise SettingsError("the wheel_speed constraint needs the general EV's wheel states")
+        w_lo, w_hi = wheel_speed_bounds(p, u)
+        for w in WHEELS:
+            add(f"wheel_speed_{w}", {f"omega_{w}": 1.0}, w_lo, w_hi)
+    H = np.array(rows).reshape(len(rows), n)
+    return H, np.array(lo), np.array(hi), tuple(names)
+
+
+def _stage_model(p, settings, x_plant, W, tire, bank):
+    op = operating_point(p, x_plant, W, tire, bank)
+    lm = linear_model(p, op, actuators=settings.actuators, variant=settings.variant, path=settings.path_model)
+    return op, discretize(lm, settings.dt, settings.discretization)
+
+
+def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, W0: np.ndarray,
+                  x_ref: np.ndarray, *, tire=None, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
+                  psi_ref: float = 0.0, previous_plan: tuple | None = None, measured_x: np.ndarray | None = None
+                  ) -> MPCProblem:
+    """Build one step's MPC problem from the (measured) plant state.
+
+    Parameters
+    ----------
+    p : VehicleParams
+        The controller's vehicle model.
+    settings : MPCSettings
+        Horizon, weights, actuators, constraints.
+    plant_x : ndarray
+        Plant state the controller sees (``plant_states(p)`` order).
+    W0 : ndarray
+        Actuation held over the horizon, ACTUATORS order [N m, rad].
+    x_ref : ndarray
+        Reference, (n,) held or (N, n) per stage 1..N, in model state order.
+    tire : tire law, optional
+        The controller's tire model for linearization.
+    bank : float
+        Road bank [rad].
+    kappa : float or ndarray
+        Reference curvature [1/m] per stage (path model).
+    y_ref, psi_ref : float
+        Reference line offset [m] and heading [rad] for y / e_y, e_psi.
+    previous_plan : (X, u), optional
+        Previous step's predicted model states (N+1, n) and decisions (N, m);
+        required for ``linearization="trajectory"`` (the first step falls back
+        to the paper mode).
+    """
+    plant_x = np.asarray(plant_x, float)
+    W0 = np.asarray(W0, float)
+    if not (np.all(np.isfinite(plant_x)) and np.all(np.isfinite(W0))):
+        raise ValueError(f"plant state or actuation is not finite: x={plant_x}, W0={W0}")
+    names = plant_states(p)
+    u = check_speed(plant_x[names.index("u")])
+    N = settings.N
+    op0, d0 = _stage_model(p, settings, plant_x, W0, tire, bank)
+    states = d0.states
+    n = len(states)
+    decisions, G = decision_map(settings)
+    m = G.shape[1]
+    if len(settings.Q) != n:
+        raise SettingsError(f"Q has {len(settings.Q)} weights but the model has {n} states {states}")
+    if len(settings.R) != m:
+        raise SettingsError(f"R has {len(settings.R)} weights but there are {m} decisions {decisions}")
+    x0 = model_state(p, plant_x, d0.model, y_ref=y_ref, psi_ref=psi_ref)
+    stages = [d0] * N
+    mode = settings.linearization
+    if mode == "trajectory" and previous_plan is not None:
+        X_prev, u_prev = previous_plan
+        stages = [d0]
+        for j in range(1, N):
+            # stage j of this horizon is stage j+1 of the previous one
+            jj = min(j + 1, N - 1)
+            xs = plant_state_from_model(p, states, X_prev[min(j + 1, N)], u)
+            stages.append(_stage_model(p, settings, xs, W0 + G @ u_prev[jj], tire, bank)[1])
+    elif mode == "trajectory":
+        mode = "paper (first step of trajectory mode)"
+    if all(d is d0 for d in stages):  # read-only views: no copies on the realtime path
+        rep = lambda a: np.broadcast_to(a, (N,) + a.shape)
+        A, B, Ed = rep(d0.Ad), rep(d0.Bd @ G), rep(d0.Ed)
+        Dd, Cphi, Ckap = rep(d0.Dd), rep(d0.Cd_phi), rep(d0.Cd_kappa)
+    else:
+        A = np.stack([d.Ad for d in stages])
+        B = np.stack([d.Bd @ G for d in stages])
+        Ed = np.stack([d.Ed for d in stages])
+        Dd = np.stack([d.Dd for d in stages])
+        Cphi = np.stack([d.Cd_phi for d in stages])
+        Ckap = np.stack([d.Cd_kappa for d in stages])
+    x_ref = np.asarray(x_ref, float)
+    x_ref = np.broadcast_to(x_ref, (N, n)).copy() if x_ref.ndim == 1 else x_ref
+    if x_ref.shape != (N, n) or not np.all(np.isfinite(x_ref)):
+        raise ValueError(f"x_ref must be finite with shape ({n},) or ({N}, {n}), got {x_ref.shape}")
+    Q = np.diag(np.asarray(settings.Q, float))
+    R = np.diag(np.asarray(settings.R, float))
+    if isinstance(settings.P, str) and settings.P == "Q":
+        P = Q.copy()
+    elif isinstance(settings.P, str):
+        P = solve_discrete_are(d0.Ad, d0.Bd @ G, Q, R)
+    else:
+        P = np.diag(np.asarray(settings.P, float))
+    # input bounds on increments (paper eq. input constraints, MODEL_NOTES 4)
+    lo, hi = np.empty(m), np.empty(m)
+    Fz, Fy = op0.tires.F_z, op0.tires.F_y
+    for i, name in enumerate(decisions):
+        kind, wheel = name.split("_", 1)
+        if kind == "torque":
+            k = WHEELS.index(wheel)
+            Q0 = W0[2 * k]
+            lo[i], hi[i] = p.Q_min - Q0, p.Q_max - Q0
+            if settings.friction_circle:
+                cap = float(friction_circle_torque(p, Fz[k], Fy[k]))
+                lo[i], hi[i] = max(lo[i], -cap - Q0), min(hi[i], cap - Q0)
+        else:
+            k = 0 if wheel == "front" else WHEELS.index(wheel)
+            d0s = W0[2 * k + 1]
+            lo[i], hi[i] = -p.delta_max - d0s, p.delta_max - d0s
+        if lo[i] > hi[i]:
+            raise SettingsError(f"input bounds of {name} are empty: [{lo[i]:.6g}, {hi[i]:.6g}] about W0")
+    H, h_lb, h_ub, cnames = _constraint_rows(p, settings, states, u)
+    scale = np.maximum(np.maximum(np.abs(h_lb), np.abs(h_ub)), 1e-9)
+    kappa = np.broadcast_to(np.asarray(kappa, float), (N,)).copy()
+    return MPCProblem(
+        states=states, decisions=decisions, constraint_names=cnames, N=N, dt=settings.dt,
+        A=A, B=B, Ed=Ed, Dd=Dd, Cphi=Cphi, Ckap=Ckap, x0=x0, x_ref=x_ref, Q=Q, R=R, P=P,
+        u_lb=lo, u_ub=hi, H=H, h_lb=h_lb, h_ub=h_ub, rho=settings.slack_penalty / scale, G=G, W0=W0,
+        bank=float(bank), kappa=kappa,
+        info={"linearization": mode, "speed": u, "tires": op0.tires,
+              "time_invariant": all(d is d0 for d in stages)},
+    )
+
+
+def paper_settings(p: VehicleParams, **changes) -> MPCSettings:
+    """The paper's MPC for a vehicle (Tables II and IV, MODEL_NOTES 5), with changes.
+
+    General EV: N = 10, dt = 0.1 s, Q = I with 1e5 on r, R = I, torque
+    vectoring, all four state constraints.  Dallara: N = 50, dt = 0.05 s,
+    Q = diag(30, 10, 10, 20, 5), R = 100, P = Q, tied front steer, rear-slip
+    and yaw-rate constraints (6-state path form: Q gains 30 on e_psi).
+    """
+    if p.model == "general_ev":
+        base = dict(N=10, dt=0.1, Q=(1.0, 1e5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0), R=(1.0,) * 4, P="Q",
+                    actuators="torque_vectoring", constraints=CONSTRAINTS)
+    else:
+        path = changes.get("path_model", False)
+        base = dict(N=50, dt=0.05, Q=(30.0, 30.0, 10.0, 10.0, 20.0, 5.0) if path else (30.0, 10.0, 10.0, 20.0, 5.0),
+                    R=(100.0,), P="Q", actuators="front_steer", constraints=("rear_slip", "yaw_rate"))
+    base.update(changes)
+    return MPCSettings(**base)
