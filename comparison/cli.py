@@ -7,9 +7,8 @@ exit with status 2, never a traceback from inside a solver.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
-
-from vehicle import VehicleFileError
 
 
 class UserError(Exception):
@@ -53,13 +52,34 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--torque", type=float, nargs=4, default=(0.0, 0.0, 0.0, 0.0),
                       metavar=("FL", "FR", "RL", "RR"), help="operating wheel torques [N m]")
     show.set_defaults(handler="comparison.model_show")
+
+    bench = sub.add_parser("bench", help="benchmarks")
+    bsub = bench.add_subparsers(dest="bench_command", metavar="WHAT")
+    bsub.required = True
+    rt = bsub.add_parser(
+        "realtime", help="per-step timing of the realtime MPC (p50/p99/p99.9/max, rate) vs a naive rebuild",
+        description="Closed-loop timing of one control step (linearize + condense + update + solve), "
+                    "one thread, per vehicle, horizon and QP backend, beside the naive rebuild-every-step "
+                    "implementation measured in the same run.")
+    rt.add_argument("--vehicle", nargs="+", default=["dallara_av21", "general_ev"], help="vehicles to time")
+    rt.add_argument("--N", type=int, nargs="+", default=[10, 50], help="horizons")
+    rt.add_argument("--backend", nargs="+", default=["osqp", "casadi-osqp", "casadi-qpoases", "casadi-hpipm"],
+                    choices=["osqp", "casadi-osqp", "casadi-qpoases", "casadi-hpipm"], help="QP backends")
+    rt.add_argument("--steps", type=int, default=300, help="closed-loop steps per case")
+    rt.add_argument("--naive-steps", type=int, default=30, help="steps of the naive baseline (0: skip)")
+    rt.add_argument("--out", default=None, help="write the table as CSV")
+    rt.set_defaults(handler="comparison.bench_realtime", single_thread=True)
     return parser
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "single_thread", False):  # before numpy loads its BLAS
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ[var] = "1"
     import importlib
+    from vehicle import VehicleFileError
     module = importlib.import_module(args.handler)
     try:
         return module.run(args)

@@ -6,7 +6,7 @@ x_{k+1} = Ad x_k + Ed W0 + Bd U_k + Dd + Cd_phi phi_r + Cd_kappa kappa_ref.
 
 * ``"zoh"`` (default): exact for piecewise-constant W0, U, the affine term D
   and the disturbances, by one matrix exponential of the augmented matrix
-  [[A, [E B D C_phi C_kappa]], [0, 0]] dt.
+  [[A, [E D C_phi C_kappa]], [0, 0]] dt; Bd = Ed T_w because B = E T_w.
 * ``"euler"``: forward Euler, Ad = I + A dt, the rest times dt (the authors'
   choice; unstable for the EV's fast wheel poles at dt = 0.1 s).
 """
@@ -64,7 +64,7 @@ def discretize(model: LinearModel, dt: float, method: str = "zoh") -> DiscreteMo
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     n = model.A.shape[0]
-    cols = [model.E, model.B, model.D[:, None], model.C_phi[:, None], model.C_kappa[:, None]]
+    cols = [model.E, model.D[:, None], model.C_phi[:, None], model.C_kappa[:, None]]
     G = np.hstack(cols)
     if method == "zoh":
         m = G.shape[1]
@@ -76,6 +76,7 @@ def discretize(model: LinearModel, dt: float, method: str = "zoh") -> DiscreteMo
     else:
         Ad, Gd = np.eye(n) + model.A * dt, G * dt
     k = model.E.shape[1]
-    Ed, Bd = Gd[:, :k], Gd[:, k:2 * k]
-    Dd, Cp, Ck = Gd[:, 2 * k], Gd[:, 2 * k + 1], Gd[:, 2 * k + 2]
+    Ed = Gd[:, :k]
+    Bd = Ed @ model.T_w
+    Dd, Cp, Ck = Gd[:, k], Gd[:, k + 1], Gd[:, k + 2]
     return DiscreteModel(model=model, dt=float(dt), method=method, Ad=Ad, Ed=Ed, Bd=Bd, Dd=Dd, Cd_phi=Cp, Cd_kappa=Ck)
