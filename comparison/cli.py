@@ -69,6 +69,46 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--naive-steps", type=int, default=30, help="steps of the naive baseline (0: skip)")
     rt.add_argument("--out", default=None, help="write the table as CSV")
     rt.set_defaults(handler="comparison.bench_realtime", single_thread=True)
+
+    rf = bsub.add_parser(
+        "reference", help="per-step CFTOC and NMPC re-solve times in closed loop vs rebuilding the model",
+        description="Closed loops driven by the persistent CFTOC and NMPC (Ipopt each step), beside a "
+                    "CFTOC rebuilt from scratch each step.")
+    rf.add_argument("--scenario", default="dallara_overtake_nominal", help="scenario")
+    rf.add_argument("--steps", type=int, default=60, help="closed-loop steps per controller")
+    rf.add_argument("--rebuild-steps", type=int, default=10, help="steps of the rebuild-every-step variant")
+    rf.add_argument("--out", default=None, help="write the table as CSV")
+    rf.set_defaults(handler="comparison.bench_reference")
+
+    so = sub.add_parser(
+        "solve", help="solve one reference problem at a scenario's step K and print the optimal trajectory",
+        description="Run the realtime controller to step K of a scenario, then solve that step's problem "
+                    "with the reference (Pyomo CFTOC or nonlinear NMPC, Ipopt) and print the plan and "
+                    "Ipopt's statistics.  Exit status 1 unless Ipopt reports an optimal solution.")
+    so.add_argument("scenario", help="scenario name or TOML path")
+    so.add_argument("--step", type=int, required=True, help="closed-loop step K")
+    so.add_argument("--formulation", choices=("cftoc", "nmpc"), default="cftoc", help="reference formulation")
+    so.add_argument("--out", default=None, help="write the trajectory as CSV")
+    so.set_defaults(handler="comparison.solve_cmd")
+
+    cc = sub.add_parser(
+        "crosscheck", help="realtime QP vs Pyomo/Ipopt CFTOC on every step's problem of a scenario",
+        description="Run the realtime controller on the nonlinear plant through scenarios; re-solve each "
+                    "sampled step's problem with the reference CFTOC (Pyomo, Ipopt) and compare plans and costs. "
+                    "Prints tables, writes PNG plots and CSV files; exits 1 on a disagreement.")
+    cc.add_argument("scenario", nargs="+", help="scenario names (see 'latstab scenarios') or TOML paths")
+    cc.add_argument("--steps", type=int, default=None, help="closed-loop steps (default: the scenario's)")
+    cc.add_argument("--every", type=int, default=1, help="compare every k-th step")
+    cc.add_argument("--linearization", choices=("trajectory", "paper"), default="trajectory",
+                    help="tire linearization: along the previous plan (LTV, default) or at the current state")
+    cc.add_argument("--realtime-tol", type=_positive, default=1e-8,
+                    help="OSQP eps for the check (the realtime default is 1e-5; this compares formulations)")
+    cc.add_argument("--out-dir", default="out/crosscheck", help="folder for plots and CSV files")
+    cc.set_defaults(handler="comparison.crosscheck")
+
+    sc = sub.add_parser("scenarios", help="list the shipped scenarios",
+                        description="List the scenarios in data/scenarios with their vehicle and settings.")
+    sc.set_defaults(handler="comparison.scenario_list")
     return parser
 
 
@@ -80,10 +120,11 @@ def main(argv=None) -> int:
             os.environ[var] = "1"
     import importlib
     from vehicle import VehicleFileError
+    from vehicle.scenarios import ScenarioFileError
     module = importlib.import_module(args.handler)
     try:
         return module.run(args)
-    except (VehicleFileError, UserError, ValueError) as exc:
+    except (VehicleFileError, ScenarioFileError, UserError, ValueError) as exc:
         print(f"latstab {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into head and the like

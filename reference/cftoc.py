@@ -130,10 +130,13 @@ class CFTOC:
     options : dict, optional
         Ipopt options (tol default 1e-8, max_iter, mumps settings ...).
     warm_start : bool
-        Warm start each solve from the previous solution.
+        Start each solve from the previous solution.  Off by default: on the
+        EV's CFTOC a start from the previous (shifted-by-nothing) optimum,
+        which sits on its active bounds, took Ipopt 70-200 iterations where a
+        cold start takes 16-20 (measured in the cross-check).
     """
 
-    def __init__(self, options: dict | None = None, warm_start: bool = True):
+    def __init__(self, options: dict | None = None, warm_start: bool = False):
         self.options, self.warm_start = options, warm_start
         self.model = None
         self.session = None

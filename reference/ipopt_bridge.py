@@ -12,8 +12,8 @@ Hessian.  :class:`CasadiIpoptProblem` implements PyNumero's
 with MUMPS, from the ``cyipopt-wheels`` package): no ASL, no AMPL executable.
 
 Persistence: the translation is done once; later solves read the current
-values of the mutable Params (and warm start from the previous primal and dual
-solution).  Bounds Ipopt sees are fixed at construction, so formulations put
+values of the mutable Params (or a parameter vector) and start from the
+previous primal solution.  Bounds Ipopt sees are fixed at construction, so formulations put
 every parameter-dependent bound into a constraint body with constant bounds;
 :class:`CompiledModel` refuses a model that does not.
 
@@ -43,10 +43,9 @@ DEFAULT_OPTIONS = {
     # Ipopt relaxes bounds by 1e-8 by default; exact-penalty slacks (s >= 0 at a
     # price of 1e6 per unit) then sit at -1e-8 and the reported cost is 0.5 % low
     "bound_relax_factor": 0.0,
-    # gradient-based NLP scaling divides the objective by the penalty's 1e6 gradient, after
-    # which Ipopt's complementarity test lets each slack keep ~1e-5 of cost; unscaled, the
-    # CFTOC agrees with the QP to 1e-8 in cost
-    "nlp_scaling_method": "none",
+    # Ipopt's unscaled complementarity test (1e-4 by default) lets each exact-penalty slack
+    # keep ~1e-4 of cost: with 100 slacks the cost was 1e-5 relative off the QP's
+    "compl_inf_tol": 1e-10,
 }
 
 #: Ipopt ApplicationReturnStatus -> normalized status.
@@ -183,7 +182,6 @@ class CasadiIpoptProblem(CyIpoptProblemInterface):
         self.c = compiled
         self.p = compiled.param_values()
         self.iterations = 0
-        self.warm = None  # (lagrange, zl, zu) of the previous solve
         super().__init__()
 
     # bounds and start
@@ -231,11 +229,6 @@ class CasadiIpoptProblem(CyIpoptProblemInterface):
         self.iterations = iter_count
         return True
 
-    def solve(self, x, lagrange=None, zl=None, zu=None):
-        if lagrange is None and self.warm is not None:
-            lagrange, zl, zu = self.warm
-        return super().solve(x, lagrange=lagrange, zl=zl, zu=zu)
-
 
 class IpoptSession:
     """A persistent Ipopt solve of one compiled Pyomo model.
@@ -282,11 +275,54 @@ class IpoptSession:
         msg = msg.decode() if isinstance(msg, bytes) else str(msg)
         status = _STATUS.get(code, "error")
         x = np.asarray(x, float)
-        if status == "optimal":
-            self._last = x
-            prob.warm = (np.asarray(info["mult_g"]), np.asarray(info["mult_x_L"]), np.asarray(info["mult_x_U"]))
-        else:
-            self._last, prob.warm = None, None
+        self._last = x if status == "optimal" else None
         self.compiled.load(x)
         return IpoptResult(x=x, status=status, message=msg, iterations=prob.iterations, solve_time=wall,
                            objective=float(info["obj_val"]), multipliers=np.asarray(info["mult_g"]))
+
+
+def nl_ipopt_available() -> bool:
+    """Whether an ``ipopt`` executable is on this machine for Pyomo's NL-file route."""
+    try:
+        return bool(pyo.SolverFactory("ipopt").available(exception_flag=False))
+    except Exception:  # noqa: BLE001 - any failure to find it means "not available"
+        return False
+
+
+def check_nl_safe(model) -> None:
+    """Refuse models that Pyomo's NL writer (6.7.3 to 6.10.1) would silently mangle.
+
+    The writer drops the coefficient of a named ``Expression`` that holds a
+    fixed Var or a mutable Param valued 0 on its second and later uses
+    (IPOPT_NOTES.md).  The formulations here inline every expression; a user's
+    model with named Expressions over Params must go through the cyipopt route.
+    """
+    from pyomo.core.expr.visitor import identify_mutable_parameters, identify_variables
+    for e in model.component_data_objects(pyo.Expression, active=True, descend_into=True):
+        fixed = [v for v in identify_variables(e.expr, include_fixed=True) if v.fixed]
+        if fixed or any(True for _ in identify_mutable_parameters(e.expr)):
+            raise FormulationError(
+                f"named Expression {e.name} holds a mutable Param or fixed Var: Pyomo's NL writer "
+                "silently drops its coefficient on reuse (IPOPT_NOTES.md); use IpoptSession instead")
+
+
+def solve_nl(model, options: dict | None = None) -> np.ndarray:
+    """Solve with ``SolverFactory('ipopt')`` (an AMPL-interface executable), guarded.
+
+    Returns the primal point in :class:`CompiledModel` variable order.  Raises
+    :class:`FormulationError` for models the NL writer would mangle, and
+    RuntimeError naming the cause when no executable exists or the solve fails.
+    """
+    check_nl_safe(model)
+    if not nl_ipopt_available():
+        raise RuntimeError("no ipopt executable on this machine: use IpoptSession (cyipopt), "
+                           "which needs only the pip-installed cyipopt-wheels")
+    solver = pyo.SolverFactory("ipopt")
+    for key, val in {"tol": 1e-8, "bound_relax_factor": 0.0, **(options or {})}.items():
+        solver.options[key] = val
+    res = solver.solve(model, tee=False, load_solutions=False)
+    term = str(res.solver.termination_condition)
+    if term != "optimal":
+        raise RuntimeError(f"ipopt (NL route) ended with {term}: {res.solver.message}")
+    model.solutions.load_from(res)
+    return CompiledModel(model).var_values()

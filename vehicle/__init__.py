@@ -2,7 +2,7 @@
 
 numpy/scipy only; imports neither Pyomo nor CasADi.
 """
-from .derived import (MIN_SPEED, check_speed, desired_yaw_rate, friction_circle_torque, normal_loads,
+from .derived import (MIN_SPEED, check_speed, checkpoint_steer, desired_yaw_rate, friction_circle_torque, normal_loads,
                       rear_slip, rollover_coefficients, rollover_index, slip_angles, slip_ratios,
                       wheel_speed_bounds, yaw_rate_bound)
 from .discretize import DiscreteModel, discretize

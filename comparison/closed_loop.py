@@ -1,0 +1,175 @@
+"""Closed loop: controller x nonlinear plant x scenario -> one trajectory DataFrame.
+
+Each step: read the plant state (optionally scaled by the scenario's state
+error, or with measurement noise), form the reference, ask the controller
+for a command, hold it on the plant for dt (RK4).  The frame is indexed by
+time [s] and has one column per plant state, command, slip angle, load,
+rollover index, desired yaw rate, path error, constraint margin and solver
+figure; ``.attrs`` hold the provenance.
+"""
+from __future__ import annotations
+
+import math
+import platform
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+import vehicle as V
+from vehicle.derived import rear_slip, rollover_index, yaw_rate_bound
+from vehicle.geometry import ACTUATORS, WHEELS
+
+from .controllers import make_controller
+
+LATERAL = ("y", "psi", "v_y", "r", "phi", "phi_dot")
+
+
+@dataclass(frozen=True)
+class LineRef:
+    """A straight reference line through (x0, y0) [m] with heading psi [rad]."""
+
+    x0: float
+    y0: float
+    psi: float
+
+    def errors(self, x: float, y: float, heading: float) -> tuple[float, float]:
+        """(e_y [m] left of the line, e_psi [rad])."""
+        c, s = math.cos(self.psi), math.sin(self.psi)
+        return -(x - self.x0) * s + (y - self.y0) * c, heading - self.psi
+
+
+class ReferenceGenerator:
+    """The scenario's reference at each step (paper Section III, MODEL_NOTES 4)."""
+
+    def __init__(self, scenario):
+        self.sc = scenario
+        self.k_cp = 0
+
+    def __call__(self, state: dict) -> dict:
+        sc, p = self.sc, self.sc.vehicle
+        u = sc.speed
+        ref = sc.reference
+        if ref["kind"] == "yaw_rate":
+            r_d = V.desired_yaw_rate(p, u, ref["delta_d"])
+            x_ref = np.array([0.0, r_d, 0.0, 0.0, *(4 * [u / p.R_w])])
+            return {"x_ref": x_ref, "r_d": r_d, "y_ref": 0.0, "psi_ref": 0.0, "e_y": np.nan, "target": None}
+        cps = ref["checkpoints"]
+        while self.k_cp < len(cps) and state["x"] >= cps[self.k_cp][0]:
+            self.k_cp += 1
+        if self.k_cp < len(cps):
+            xa, ya = (0.0, 0.0) if self.k_cp == 0 else cps[self.k_cp - 1]
+            xb, yb = cps[self.k_cp]
+            line = LineRef(xa, ya, math.atan2(yb - ya, xb - xa))
+            target = (xb, yb)
+        else:
+            xa, ya = cps[-1]
+            line, target = LineRef(xa, ya, 0.0), None
+        e_y, e_psi = line.errors(state["x"], state["y"], state["psi"])
+        tx, ty = target if target else (state["x"] + 100.0, ya)
+        delta_d = V.checkpoint_steer(tx - state["x"], ty - state["y"], state["v_y"], u) - state["psi"]
+        r_d = V.desired_yaw_rate(p, u, delta_d)
+        # model_state reads e_y = y - y_ref and e_psi = psi - psi_ref
+        y_ref, psi_ref = state["y"] - e_y, line.psi
+        if sc.settings.path_model:
+            x_ref = np.zeros(6)
+        else:  # the paper's 5-state model: y re-zeroed on the checkpoint, yaw rate toward it
+            y_ref = ty
+            x_ref = np.array([0.0, 0.0, r_d, 0.0, 0.0])
+        return {"x_ref": x_ref, "r_d": r_d, "y_ref": y_ref, "psi_ref": psi_ref, "e_y": e_y, "target": target}
+
+
+def initial_state(scenario, plant) -> np.ndarray:
+    """Plant state at t = 0: origin, heading 0, scenario speed (EV wheels at the given speed)."""
+    vals = {"u": scenario.speed}
+    if scenario.omega is not None:
+        vals.update({f"omega_{w}": scenario.omega for w in WHEELS if f"omega_{w}" in plant.states})
+    return plant.state_vector(**vals)
+
+
+def initial_actuation(scenario) -> np.ndarray:
+    """W0 at t = 0 from the scenario's initial torques (no steer)."""
+    W = np.zeros(8)
+    W[0::2] = scenario.torque
+    return W
+
+
+def run_closed_loop(scenario, controller="realtime", steps: int | None = None, noise: dict | None = None,
+                    plant_params=None, seed: int = 0, progress=None) -> pd.DataFrame:
+    """Simulate a scenario in closed loop.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        From :func:`vehicle.scenarios.load_scenario`.
+    controller : str or object
+        ``realtime``, ``realtime-trajectory``, ``cftoc``, ``nmpc``, or an object with ``step``.
+    steps : int, optional
+        Override the scenario's step count.
+    noise : dict, optional
+        Measurement noise standard deviations by plant state name (seeded).
+    plant_params : VehicleParams, optional
+        Plant vehicle differing from the controller's (model error).
+    progress : callable, optional
+        ``progress(done, total, label)``.
+
+    Returns
+    -------
+    DataFrame
+        Indexed by time [s]; see the module card.
+    """
+    sc = scenario
+    pp = plant_params or sc.vehicle
+    plant = V.Plant(pp, V.make_tire(pp, sc.plant_tire, mu_scale=sc.mu_scale), V.Environment(bank=sc.bank))
+    ctrl = make_controller(controller, sc) if isinstance(controller, str) else controller
+    names = plant.states
+    x = initial_state(sc, plant)
+    W = initial_actuation(sc)
+    refgen = ReferenceGenerator(sc)
+    rng = np.random.default_rng(seed)
+    steps = steps or sc.steps
+    rows = []
+    p = sc.vehicle
+    r_max = yaw_rate_bound(p, sc.speed)
+    for k in range(steps):
+        state = dict(zip(names, x))
+        ref = refgen(state)
+        seen = x.copy()
+        if sc.state_error:
+            for s in LATERAL:
+                seen[names.index(s)] *= 1.0 - sc.state_error
+        if noise:
+            for s, sd in noise.items():
+                seen[names.index(s)] += sd * rng.normal()
+        out = ctrl.step(seen, W, ref["x_ref"], bank=sc.bank, y_ref=ref["y_ref"], psi_ref=ref["psi_ref"])
+        W = out.command
+        diag = plant.diagnostics(x, W)
+        row = {"t": k * sc.dt, **state}
+        row.update(dict(zip(ACTUATORS, W)))
+        for w in WHEELS:
+            row[f"alpha_{w}"] = diag[f"alpha_{w}"]
+            row[f"F_z_{w}"] = diag[f"F_z_{w}"]
+            row[f"F_y_{w}"] = diag[f"f_y_{w}"]
+            if p.model == "general_ev":
+                row[f"sigma_{w}"] = diag[f"sigma_{w}"]
+        ri = rollover_index(pp, state["phi"], state["phi_dot"])
+        ra = rear_slip(p, state["u"], state["v_y"], state["r"])
+        row.update({"RI": ri, "r_d": ref["r_d"], "e_y": ref["e_y"], "rear_slip": ra,
+                    "margin_rear_slip": p.alpha_max - abs(ra), "margin_yaw_rate": r_max - abs(state["r"]),
+                    "margin_RI": p.RI_max - abs(ri), "solve_time": out.solve_time, "step_time": out.step_time,
+                    "iterations": out.iterations, "status": out.status, "flags": ",".join(out.flags),
+                    "cost": out.cost})
+        rows.append(row)
+        x = plant.step(x, W, sc.dt)
+        if progress:
+            progress(k + 1, steps, f"{sc.name} {getattr(ctrl, 'name', controller)}")
+    df = pd.DataFrame(rows).set_index("t")
+    import casadi
+    import osqp
+    import pyomo
+    df.attrs.update({"scenario": sc.name, "controller": getattr(ctrl, "name", str(controller)),
+                     "vehicle": p.name, "plant_vehicle": pp.name, "plant_tire": sc.plant_tire,
+                     "versions": {"python": platform.python_version(), "numpy": np.__version__,
+                                  "osqp": osqp.__version__, "casadi": casadi.__version__,
+                                  "pyomo": pyomo.__version__}})
+    return df

@@ -1,0 +1,74 @@
+"""The reference formulations against the realtime QP and against each other."""
+import numpy as np
+import pyomo.environ as pyo
+import pytest
+
+import vehicle as V
+from comparison.crosscheck import COST_TOL, DU_TOL, crosscheck
+from reference.cftoc import CFTOC
+from reference.nmpc import NMPC
+from vehicle.problem import build_problem, paper_settings
+
+pytestmark = pytest.mark.ipopt
+
+
+def test_cftoc_agrees_with_realtime_qp_on_ltv_problems_of_both_paper_scenarios():
+    """>= 50 LTV problems sampled along closed loops of the two paper scenarios."""
+    per_d, _ = crosscheck("dallara_overtake_nominal", steps=90, every=3)
+    per_e, _ = crosscheck("ev_torque_vectoring", steps=60, every=2)
+    per = np.concatenate([per_d.index.values, per_e.index.values])
+    assert len(per) >= 50
+    for df in (per_d, per_e):
+        assert (~df.time_invariant).sum() >= len(df) - 1        # LTV: trajectory linearization
+        assert (df.reference_status == "optimal").all() and (df.realtime_status == "optimal").all()
+        assert df.du_scaled.max() <= DU_TOL, df.du_scaled.idxmax()
+        assert df.cost_gap.max() <= COST_TOL, df.cost_gap.idxmax()
+    # a real check: the problems move the inputs, not just zeros
+    assert per_d.cost_reference.max() > 1.0 and per_e.cost_reference.max() > 1.0
+
+
+def test_cftoc_objective_is_the_problem_cost_and_params_load_in_order():
+    p = V.load_vehicle("dallara_av21")
+    s = paper_settings(p, path_model=True)
+    x = V.Plant(p, V.make_tire(p)).state_vector(u=50.0, y=0.5, r=0.12)
+    prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+    ref = CFTOC()
+    sol = ref.solve(prob)
+    assert sol.ok
+    # Ipopt's objective equals the problem's cost of the returned plan (slack exactness)
+    assert sol.cost == pytest.approx(prob.cost(sol.u), rel=1e-9)
+    assert np.allclose(sol.x, prob.simulate(sol.u), atol=1e-9)
+    # the fast parameter vector is exactly what writing the Pyomo Params gives
+    ref.load_params(prob)
+    assert np.array_equal(ref.session.compiled.param_values(), ref.parameter_vector(prob))
+    ref.sync_model()
+    assert pyo.value(ref.model.x0[0]) == pytest.approx(prob.x0[0])
+
+
+def test_nmpc_matches_cftoc_to_first_order():
+    """Gap NMPC - CFTOC shrinks like eps^3: first-order agreement, and the
+    second-order term vanishes by the car's mirror symmetry (odd dynamics)."""
+    p = V.load_vehicle("dallara_av21")
+    s = paper_settings(p, path_model=True, constraints=())
+    plant = V.Plant(p, V.make_tire(p))
+    nm, cf = NMPC(p, s, substeps=2), CFTOC()
+    gaps, sizes = [], []
+    for eps in (0.2, 0.1, 0.05):
+        x = plant.state_vector(u=50.0, y=eps, v_y=-0.5 * eps, r=0.05 * eps)
+        prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+        a, b = nm.solve(prob, x), cf.solve(prob)
+        assert a.ok and b.ok
+        gaps.append(np.abs(a.u - b.u).max())
+        sizes.append(np.abs(b.u).max())
+    slopes = np.log2(np.array(gaps[:-1]) / np.array(gaps[1:]))
+    assert np.all((slopes > 2.7) & (slopes < 3.3)), slopes
+    assert gaps[-1] / sizes[-1] < 1e-4
+
+
+def test_nmpc_reports_failure_status():
+    p = V.load_vehicle("dallara_av21")
+    s = paper_settings(p, path_model=True, N=10)
+    nm = NMPC(p, s, options={"max_iter": 1})
+    x = V.Plant(p, V.make_tire(p)).state_vector(u=50.0, y=1.0, r=0.1)
+    sol = nm.solve(build_problem(p, s, x, np.zeros(8), np.zeros(6)), x)
+    assert sol.status == "iteration_limit" and not sol.ok and "iterations" in sol.message

@@ -1,0 +1,219 @@
+"""Scenarios: a vehicle, a manoeuvre, a controller setting, as validated TOML.
+
+Model card
+----------
+A scenario file in ``data/scenarios`` has top-level ``name``, ``description``,
+``vehicle`` (shipped name or path) and tables:
+
+* ``[run]``: ``speed`` [m/s], ``steps``, ``bank`` [rad], ``mu_scale`` [-],
+  ``state_error`` [-] (the controller sees (1 - e) x: the paper's 5 % case),
+  ``plant_tire`` (dugoff | dugoff_small_angle | pacejka | linear);
+* ``[controller]``: any :class:`vehicle.problem.MPCSettings` field (the rest
+  are the paper's, :func:`vehicle.problem.paper_settings`);
+* ``[reference]``: ``kind = "checkpoints"`` with ``checkpoints = [[x, y], ...]``
+  [m] (Dallara overtake) or ``kind = "yaw_rate"`` with ``delta_d`` [rad]
+  (the EV's driver steering request);
+* ``[initial]``: ``torque`` (4 values) [N m], ``omega`` [rad/s] (EV wheel speeds).
+
+Every key is checked on load; an unknown, missing or out-of-range key fails
+with the file, the key and the reason.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+
+from .params import VehicleParams, load_vehicle
+from .problem import MPCSettings, SettingsError, paper_settings
+PLANT_TIRES = ("dugoff", "dugoff_small_angle", "pacejka", "linear")
+
+
+class ScenarioFileError(ValueError):
+    """A scenario file is missing or holds a bad key."""
+
+    def __init__(self, path, key, reason):
+        self.path, self.key, self.reason = str(path), key, reason
+        super().__init__(f"{path}: field '{key}': {reason}" if key else f"{path}: {reason}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """One closed-loop experiment.
+
+    Attributes
+    ----------
+    name, description : str
+    vehicle : VehicleParams
+        Controller's and (unless ``plant_vehicle``) plant's vehicle.
+    settings : MPCSettings
+        The MPC.
+    speed : float
+        Longitudinal speed [m/s], held by an ideal speed controller.
+    steps : int
+        Closed-loop steps.
+    bank : float
+        Road bank [rad].
+    mu_scale : float
+        Friction scale of the plant's road [-].
+    state_error : float
+        The controller sees (1 - state_error) times the plant's lateral, yaw and roll states.
+    plant_tire : str
+        Plant tire law.
+    reference : dict
+        ``kind`` and its data (see the module card).
+    torque, omega : tuple, float
+        Initial wheel torques [N m] and EV wheel speeds [rad/s].
+    path : str
+        Source file.
+    """
+
+    name: str
+    description: str
+    vehicle: VehicleParams
+    settings: MPCSettings
+    speed: float
+    steps: int
+    bank: float = 0.0
+    mu_scale: float = 1.0
+    state_error: float = 0.0
+    plant_tire: str = "dugoff"
+    reference: dict = field(default_factory=dict)
+    torque: tuple = (0.0, 0.0, 0.0, 0.0)
+    omega: float | None = None
+    path: str = ""
+
+    @property
+    def dt(self) -> float:
+        """Sample time [s]."""
+        return self.settings.dt
+
+    def replace(self, **changes) -> "Scenario":
+        """A copy with fields changed."""
+        vals = {f.name: getattr(self, f.name) for f in fields(self)}
+        vals.update(changes)
+        return Scenario(**vals)
+
+
+_RUN = {"speed": (float, lambda v: v >= 1.0, "must be >= 1 m/s"),
+        "steps": (int, lambda v: 1 <= v <= 100000, "must be an integer in 1..100000"),
+        "bank": (float, lambda v: abs(v) < 0.8, "must be within +-0.8 rad"),
+        "mu_scale": (float, lambda v: 0 < v <= 2, "must be in (0, 2]"),
+        "state_error": (float, lambda v: 0 <= v < 0.5, "must be in [0, 0.5)"),
+        "plant_tire": (str, lambda v: v in PLANT_TIRES, f"must be one of {PLANT_TIRES}")}
+
+
+def _typed(path, key, value, kind):
+    if kind is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not math.isfinite(value):
+            raise ScenarioFileError(path, key, f"must be finite, got {value}")
+        return float(value)
+    if kind is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if kind is str and isinstance(value, str):
+        return value
+    raise ScenarioFileError(path, key, f"must be {kind.__name__}, got {value!r}")
+
+
+def parse_scenario(raw: dict, path) -> Scenario:
+    """Validate a parsed scenario document."""
+    raw = dict(raw)
+    known = {"name", "description", "vehicle", "run", "controller", "reference", "initial"}
+    for key in raw:
+        if key not in known:
+            raise ScenarioFileError(path, key, f"unknown key; expected {sorted(known)}")
+    for key in ("name", "vehicle", "run", "reference"):
+        if key not in raw:
+            raise ScenarioFileError(path, key, "required key is missing")
+    vehicle_ref = raw["vehicle"]
+    if isinstance(vehicle_ref, str) and ("/" in vehicle_ref or vehicle_ref.endswith(".toml")):
+        vp = Path(vehicle_ref)
+        vehicle_ref = str(vp if vp.is_absolute() else Path(path).parent / vp)
+    vehicle = load_vehicle(vehicle_ref)
+    run = dict(raw["run"])
+    vals = {}
+    for key, item in run.items():
+        if key not in _RUN:
+            raise ScenarioFileError(path, f"run.{key}", f"unknown key; expected {sorted(_RUN)}")
+        kind, ok, why = _RUN[key]
+        v = _typed(path, f"run.{key}", item, kind)
+        if not ok(v):
+            raise ScenarioFileError(path, f"run.{key}", f"{why}, got {v!r}")
+        vals[key] = v
+    for key in ("speed", "steps"):
+        if key not in vals:
+            raise ScenarioFileError(path, f"run.{key}", "required key is missing")
+    ctrl = dict(raw.get("controller", {}))
+    allowed = {f.name for f in fields(MPCSettings)}
+    for key, value in ctrl.items():
+        if key not in allowed:
+            raise ScenarioFileError(path, f"controller.{key}", f"unknown MPC setting; known: {sorted(allowed)}")
+        if isinstance(value, list):
+            ctrl[key] = tuple(value)
+    try:
+        settings = paper_settings(vehicle, **ctrl)
+    except (SettingsError, TypeError) as exc:
+        raise ScenarioFileError(path, "controller", str(exc)) from None
+    ref = dict(raw["reference"])
+    kind = ref.get("kind")
+    if kind == "checkpoints":
+        cps = ref.get("checkpoints")
+        if (not isinstance(cps, list) or not cps
+                or not all(isinstance(c, list) and len(c) == 2 and all(isinstance(v, (int, float)) for v in c) for c in cps)):
+            raise ScenarioFileError(path, "reference.checkpoints", "must be a list of [x, y] pairs in m")
+        xs = [c[0] for c in cps]
+        if any(b <= a for a, b in zip(xs, xs[1:])) or xs[0] <= 0:
+            raise ScenarioFileError(path, "reference.checkpoints", "x must be positive and increase")
+        ref["checkpoints"] = tuple((float(a), float(b)) for a, b in cps)
+        if vehicle.model != "vhs":
+            raise ScenarioFileError(path, "reference.kind", "checkpoints need a VHS vehicle")
+    elif kind == "yaw_rate":
+        if not isinstance(ref.get("delta_d"), (int, float)) or abs(ref["delta_d"]) > 1:
+            raise ScenarioFileError(path, "reference.delta_d", "must be a steer angle in rad within +-1")
+        ref["delta_d"] = float(ref["delta_d"])
+    else:
+        raise ScenarioFileError(path, "reference.kind", f"must be 'checkpoints' or 'yaw_rate', got {kind!r}")
+    extra = set(ref) - {"kind", "checkpoints", "delta_d"}
+    if extra:
+        raise ScenarioFileError(path, f"reference.{sorted(extra)[0]}", "unknown key")
+    init = dict(raw.get("initial", {}))
+    torque, omega = (0.0, 0.0, 0.0, 0.0), None
+    for key, value in init.items():
+        if key == "torque":
+            if not (isinstance(value, list) and len(value) == 4 and all(isinstance(v, (int, float)) for v in value)):
+                raise ScenarioFileError(path, "initial.torque", "must be 4 torques [N m] (fl, fr, rl, rr)")
+            torque = tuple(float(v) for v in value)
+        elif key == "omega":
+            omega = _typed(path, "initial.omega", value, float)
+            if omega <= 0:
+                raise ScenarioFileError(path, "initial.omega", "must be > 0 rad/s")
+        else:
+            raise ScenarioFileError(path, f"initial.{key}", "unknown key; expected torque, omega")
+    return Scenario(name=str(raw["name"]), description=str(raw.get("description", "")), vehicle=vehicle,
+                    settings=settings, reference=ref, torque=torque, omega=omega, path=str(path), **vals)
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the scenarios in ``data/scenarios``."""
+    folder = resources.files("latstab_data") / "scenarios"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load and validate a scenario by shipped name or file path."""
+    text = str(name_or_path)
+    if text.endswith(".toml") or "/" in text:
+        path = Path(text)
+    else:
+        path = Path(str(resources.files("latstab_data") / "scenarios" / f"{text}.toml"))
+        if not path.exists():
+            raise ScenarioFileError(path, None, f"no shipped scenario {text!r}; known: {shipped_scenarios()}")
+    if not path.is_file():
+        raise ScenarioFileError(path, None, "file not found")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioFileError(path, None, f"not valid TOML: {exc}") from None
+    return parse_scenario(raw, path)
