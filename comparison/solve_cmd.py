@@ -4,9 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from vehicle.plant import plant_states
 from vehicle.scenarios import load_scenario
 
-from .closed_loop import run_closed_loop
+from .closed_loop import ReferenceGenerator, run_closed_loop
 from .controllers import make_controller
 from .crosscheck import RecordingController
 from .tables import format_frame
@@ -28,16 +29,11 @@ def solve_at_step(scenario, step: int, formulation: str = "cftoc"):
         from reference.cftoc import CFTOC
         sol = CFTOC().solve(prob)
     elif formulation == "nmpc":
-        from reference.nmpc import NMPC
-        from .closed_loop import initial_state
-        import vehicle as V
-        names = V.plant_states(sc.vehicle)
-        x = traj.iloc[step][list(names)].to_numpy(dtype=float)
-        ctrl = make_controller("nmpc", sc)
         row = traj.iloc[step]
-        # references as the closed loop formed them at this step
-        y_ref = float(row["y"] - row["e_y"]) if np.isfinite(row["e_y"]) else 0.0
-        sol = ctrl.solver.solve(prob, x, y_ref=y_ref, psi_ref=_psi_ref(sc, row))
+        x = row[list(plant_states(sc.vehicle))].to_numpy(dtype=float)
+        # the reference line as the closed loop formed it at this step
+        ref = ReferenceGenerator(sc)({k: row[k] for k in ("x", "y", "psi", "v_y")})
+        sol = make_controller("nmpc", sc).solver.solve(prob, x, y_ref=ref["y_ref"], psi_ref=ref["psi_ref"])
     else:
         raise ValueError(f"formulation must be cftoc or nmpc, got {formulation!r}")
     stages = pd.DataFrame(sol.x, columns=list(sol.states))
@@ -46,12 +42,6 @@ def solve_at_step(scenario, step: int, formulation: str = "cftoc"):
         stages[name] = np.append(sol.u[:, i], np.nan)
     stages.insert(0, "t", np.arange(prob.N + 1) * prob.dt + step * prob.dt)
     return sol, prob, stages
-
-
-def _psi_ref(sc, row) -> float:
-    from .closed_loop import ReferenceGenerator
-    gen = ReferenceGenerator(sc)
-    return float(gen({k: row[k] for k in ("x", "y", "psi", "v_y")})["psi_ref"]) if sc.reference["kind"] == "checkpoints" else 0.0
 
 
 def run(args) -> int:

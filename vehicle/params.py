@@ -19,11 +19,11 @@ described differently:
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields
-from importlib import resources
 from pathlib import Path
 from typing import Any
+
+from .datafiles import read_toml, shipped
 
 GRAVITY = 9.81  # m/s^2, the value the paper's authors used
 
@@ -346,8 +346,7 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
 
 def shipped_vehicles() -> list[str]:
     """Names of the vehicle files shipped in ``data/vehicles``."""
-    folder = resources.files("latstab_data") / "vehicles"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return shipped("vehicles")
 
 
 def load_vehicle(name_or_path: str | Path) -> VehicleParams:
@@ -363,17 +362,5 @@ def load_vehicle(name_or_path: str | Path) -> VehicleParams:
     VehicleFileError
         The file is missing or unreadable, or a field is bad (named).
     """
-    text_path = str(name_or_path)
-    if text_path.endswith(".toml") or "/" in text_path or Path(text_path).exists():
-        path = Path(text_path)
-    else:
-        path = Path(str(resources.files("latstab_data") / "vehicles" / f"{text_path}.toml"))
-        if not path.exists():
-            raise VehicleFileError(path, None, f"no shipped vehicle {text_path!r}; known: {shipped_vehicles()}")
-    if not path.is_file():
-        raise VehicleFileError(path, None, "file not found")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise VehicleFileError(path, None, f"not valid TOML: {exc}") from None
+    raw, path = read_toml(name_or_path, "vehicles", "vehicle", VehicleFileError)
     return parse_vehicle(raw, path)

@@ -21,13 +21,12 @@ with the file, the key and the reason.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields
-from importlib import resources
 from pathlib import Path
 
+from .datafiles import read_toml, shipped
 from .params import VehicleParams, load_vehicle
-from .problem import MPCSettings, SettingsError, paper_settings
+from .problem import MPCSettings, SettingsError, decision_map, paper_settings
 PLANT_TIRES = ("dugoff", "dugoff_small_angle", "pacejka", "linear")
 
 
@@ -154,8 +153,19 @@ def parse_scenario(raw: dict, path) -> Scenario:
             ctrl[key] = tuple(value)
     try:
         settings = paper_settings(vehicle, **ctrl)
+        decisions, _ = decision_map(settings)
     except (SettingsError, TypeError) as exc:
         raise ScenarioFileError(path, "controller", str(exc)) from None
+    if vehicle.model == "general_ev":
+        states = 8
+    else:
+        states = 6 if settings.path_model else 5
+    for key, want, what in (("Q", states, "states"), ("R", len(decisions), f"decisions {decisions}")):
+        if len(getattr(settings, key)) != want:
+            raise ScenarioFileError(path, f"controller.{key}",
+                                    f"has {len(getattr(settings, key))} weights but the model has {want} {what}")
+    if not isinstance(settings.P, str) and len(settings.P) != states:
+        raise ScenarioFileError(path, "controller.P", f"has {len(settings.P)} weights but the model has {states} states")
     ref = dict(raw["reference"])
     kind = ref.get("kind")
     if kind == "checkpoints":
@@ -197,23 +207,10 @@ def parse_scenario(raw: dict, path) -> Scenario:
 
 def shipped_scenarios() -> list[str]:
     """Names of the scenarios in ``data/scenarios``."""
-    folder = resources.files("latstab_data") / "scenarios"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return shipped("scenarios")
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load and validate a scenario by shipped name or file path."""
-    text = str(name_or_path)
-    if text.endswith(".toml") or "/" in text:
-        path = Path(text)
-    else:
-        path = Path(str(resources.files("latstab_data") / "scenarios" / f"{text}.toml"))
-        if not path.exists():
-            raise ScenarioFileError(path, None, f"no shipped scenario {text!r}; known: {shipped_scenarios()}")
-    if not path.is_file():
-        raise ScenarioFileError(path, None, "file not found")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioFileError(path, None, f"not valid TOML: {exc}") from None
+    raw, path = read_toml(name_or_path, "scenarios", "scenario", ScenarioFileError)
     return parse_scenario(raw, path)

@@ -1,6 +1,7 @@
 """Vehicle files: shipped ones load, bad fields fail naming file, key and reason."""
 import math
 import re
+from importlib import resources
 import shutil
 from pathlib import Path
 
@@ -10,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 import vehicle as V
 from vehicle.params import _NUMERIC_FIELDS
 
-DATA = Path(V.params.resources.files("latstab_data")) / "vehicles"
+DATA = Path(str(resources.files("latstab_data"))) / "vehicles"
 
 
 def _write_variant(tmp_path, name, pattern, replacement):

@@ -1,0 +1,98 @@
+"""Scenario files, the closed loop and the CLI commands built on them."""
+import re
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import vehicle as V
+from comparison.cli import main
+from comparison.closed_loop import LineRef, run_closed_loop
+from vehicle.scenarios import ScenarioFileError, load_scenario, shipped_scenarios
+
+DATA = Path(str(resources.files("latstab_data"))) / "scenarios"
+
+
+def test_shipped_scenarios_load_with_the_papers_numbers():
+    assert {"ev_torque_vectoring", "dallara_overtake_nominal", "dallara_overtake_bank23",
+            "dallara_overtake_state_error5"} <= set(shipped_scenarios())
+    ev = load_scenario("ev_torque_vectoring")
+    assert (ev.settings.N, ev.dt, ev.steps, ev.reference["delta_d"]) == (10, 0.1, 250, 0.15)
+    assert ev.speed == pytest.approx(80 / 3.6) and ev.torque == (0, 0, 100, 100) and ev.omega == 53.0
+    d = load_scenario("dallara_overtake_bank23")
+    assert (d.settings.N, d.dt, d.steps, d.speed, d.bank) == (50, 0.05, 140, 50.0, 0.4)
+    assert d.reference["checkpoints"] == ((150.0, -3.0), (350.0, 0.0))
+    assert load_scenario("dallara_overtake_state_error5").state_error == 0.05
+
+
+@pytest.mark.parametrize("pattern, replacement, key", [
+    (r"^steps = 140", "steps = 0", "run.steps"),
+    (r"^speed = 50.0", "speed = 0.5", "run.speed"),
+    (r"^steps = 140", "steps = 140\nbanking = 0.1", "run.banking"),
+    (r"^N = 50", "N = 50\nhorizon = 3", "controller.horizon"),
+    (r"^checkpoints = .*$", "checkpoints = [[150.0, -3.0], [100.0, 0.0]]", "reference.checkpoints"),
+    (r'^kind = "checkpoints"', 'kind = "waypoints"', "reference.kind"),
+    (r"^Q = .*$", "Q = [1.0, 2.0]", "controller.Q"),
+    (r"^R = .*$", "R = [1.0, 2.0]", "controller.R"),
+])
+def test_bad_scenario_fields_name_file_key_reason(tmp_path, pattern, replacement, key):
+    text = (DATA / "dallara_overtake_nominal.toml").read_text()
+    new, n = re.subn(pattern, replacement, text, count=1, flags=re.M)
+    assert n == 1
+    path = tmp_path / "bad.toml"
+    path.write_text(new)
+    with pytest.raises(ScenarioFileError) as err:   # at load time, not later in a solver
+        load_scenario(path)
+    assert str(path) in str(err.value) and f"'{key}'" in str(err.value), str(err.value)
+
+
+def test_line_reference_errors():
+    line = LineRef(0.0, 0.0, np.arctan2(-3.0, 150.0))
+    e_y, e_psi = line.errors(150.0, -3.0, line.psi)
+    assert abs(e_y) < 1e-12 and e_psi == 0.0
+    e_y, _ = line.errors(0.0, 1.0, 0.0)
+    assert e_y == pytest.approx(np.cos(line.psi))
+
+
+def test_closed_loop_is_deterministic_and_complete():
+    sc = load_scenario("dallara_overtake_nominal")
+    a = run_closed_loop(sc, "realtime", steps=30)
+    b = run_closed_loop(sc, "realtime", steps=30)
+    cols = ["x", "y", "psi", "v_y", "r", "phi", "steer_fl", "alpha_fl", "F_z_rr", "RI", "r_d", "e_y",
+            "margin_rear_slip", "margin_yaw_rate", "solve_time", "status"]
+    assert all(c in a for c in cols)
+    assert np.array_equal(a[["x", "y", "steer_fl"]].to_numpy(), b[["x", "y", "steer_fl"]].to_numpy())
+    assert a.attrs["scenario"] == sc.name and a.attrs["controller"] == "realtime"
+    assert a.index[1] == pytest.approx(0.05) and (a.status == "optimal").all()
+    # the car heads for the first checkpoint (y -> -3)
+    assert a.y.iloc[-1] < -0.3
+
+
+def test_state_error_and_noise_change_what_the_controller_sees():
+    sc = load_scenario("dallara_overtake_nominal")
+    nominal = run_closed_loop(sc, "realtime", steps=20)
+    err = run_closed_loop(load_scenario("dallara_overtake_state_error5"), "realtime", steps=20)
+    noisy = run_closed_loop(sc, "realtime", steps=20, noise={"v_y": 0.05}, seed=1)
+    assert not np.allclose(nominal.steer_fl, err.steer_fl)
+    assert not np.allclose(nominal.steer_fl, noisy.steer_fl)
+
+
+def test_scenarios_and_solve_commands(capsys):
+    assert main(["scenarios"]) == 0
+    assert "dallara_overtake_bank23" in capsys.readouterr().out
+    assert main(["solve", "ev_torque_vectoring", "--step", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "Ipopt: optimal" in out and "torque_rl" in out
+    assert main(["solve", "ev_torque_vectoring", "--step", "999"]) == 2
+    assert "--step must be in" in capsys.readouterr().err
+    assert main(["solve", "no_such_scenario", "--step", "1"]) == 2
+    assert "no shipped scenario" in capsys.readouterr().err
+
+
+def test_crosscheck_command_prints_table_and_writes_plots(tmp_path, capsys):
+    rc = main(["crosscheck", "ev_torque_vectoring", "--steps", "12", "--every", "3", "--out-dir", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0 and "all scenarios agree" in out and "max_du_scaled" in out
+    for f in ("agreement.png", "timing.png", "trajectory.png", "crosscheck.csv"):
+        assert (tmp_path / "ev_torque_vectoring" / f).stat().st_size > 1000
