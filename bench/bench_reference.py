@@ -1,7 +1,7 @@
 """Reference benchmark (issue 4): CFTOC and NMPC re-solved every step inside a closed loop
 (Dallara, N = 50), beside a CFTOC rebuilt from scratch every step.
 
-    python bench/reference.py [--steps 60] [--out bench/results/reference.csv]
+    python bench/bench_reference.py [--steps 60] [--out bench/results/reference.csv]
 """
 import sys
 

@@ -1,7 +1,7 @@
 """Realtime MPC benchmark (issue 3): per-step p50/p99/p99.9/max, both vehicles, N = 10 and 50,
 each backend, and the naive rebuild-every-step baseline in the same run.
 
-    python bench/realtime.py [--steps 300] [--out bench/results/realtime.csv]
+    python bench/bench_realtime.py [--steps 300] [--out bench/results/realtime.csv]
 
 Any ``latstab bench realtime`` option is accepted; this script pins one thread.
 """
