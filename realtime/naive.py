@@ -37,6 +37,8 @@ def solve_naive(problem) -> tuple[np.ndarray, dict]:
         cost += ca.mtimes([e.T, ca.DM(W), e]) + ca.mtimes([U[:, k].T, ca.DM(problem.R), U[:, k]])
         if c:
             cost += ca.dot(ca.DM(problem.rho), S[:, k])
+            if problem.rho_quadratic is not None:
+                cost += ca.dot(ca.DM(problem.rho_quadratic), S[:, k] ** 2)
             h = ca.mtimes(ca.DM(problem.H), x)
             g += [h - S[:, k], h + S[:, k]]
             lbg += [-np.inf * np.ones(c), problem.h_lb]

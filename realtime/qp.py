@@ -69,7 +69,7 @@ class Structure:
 def structure(N: int, m: int, c: int) -> Structure:
     """The fixed QP pattern for horizon N, m decisions and c state constraints per stage.
 
-    Source vectors: P values come from ``[Hvv.ravel(), 0]``; A values from
+    Source vectors: P values come from ``[Hvv.ravel(), Hss]``; A values from
     ``[Tv.ravel(), HSu.ravel(), -1, +1]``.
     """
     nu, nc = N * m, N * c
@@ -78,7 +78,7 @@ def structure(N: int, m: int, c: int) -> Structure:
     P_ids = np.full((nz, nz), -1)
     P_ids[:nu, :nu] = np.arange(nu * nu).reshape(nu, nu)
     P_ids[np.tril_indices(nz, -1)] = -1
-    P_ids[nu:, nu:][np.diag_indices(nc)] = nu * nu   # structural zeros on the slack diagonal
+    P_ids[nu:, nu:][np.diag_indices(nc)] = nu * nu + np.arange(nc)   # slack curvature
     # A: ids into [Tv (nu*nu), HSu (nc*nu), minus_one, plus_one]
     tv_mask = np.kron(np.tril(np.ones((N, N))), np.ones((m, m))) > 0
     h_mask = np.kron(np.tril(np.ones((N, N))), np.ones((c, m))) > 0
@@ -113,7 +113,8 @@ class CondensedQP:
     """Numeric data of one step's QP (its changing blocks) plus its fixed structure."""
 
     structure: Structure
-    Hvv: np.ndarray         # (N m, N m) Hessian block of v (the rest is 0)
+    Hvv: np.ndarray         # (N m, N m) Hessian block of v
+    Hss: np.ndarray         # (N c) diagonal Hessian of the slacks
     g: np.ndarray
     Tv: np.ndarray          # input rows
     HSu: np.ndarray         # state-constraint rows in v
@@ -126,7 +127,7 @@ class CondensedQP:
 
     def P_values(self) -> np.ndarray:
         """Upper-triangle Hessian values in the structure's CSC order."""
-        return np.append(self.Hvv.ravel(), 0.0)[self.structure.P_map]
+        return np.concatenate([self.Hvv.ravel(), self.Hss])[self.structure.P_map]
 
     def A_values(self) -> np.ndarray:
         """Constraint values in the structure's CSC order."""
@@ -140,6 +141,7 @@ class CondensedQP:
         H = np.zeros((st.n_z, st.n_z))
         nu = st.N * st.m
         H[:nu, :nu] = self.Hvv
+        H[nu:, nu:] = np.diag(self.Hss)
         return H
 
     @property
@@ -152,8 +154,8 @@ class CondensedQP:
     def objective(self, z: np.ndarray) -> float:
         """Full cost of z including the constant (equals the problem's cost)."""
         nu = self.Hvv.shape[0]
-        v = z[:nu]
-        return float(0.5 * v @ self.Hvv @ v + self.g @ z + self.constant)
+        v, sl = z[:nu], z[nu:]
+        return float(0.5 * v @ self.Hvv @ v + 0.5 * self.Hss @ sl**2 + self.g @ z + self.constant)
 
 
 @dataclass
@@ -223,7 +225,8 @@ def build_qp(problem, condensed: Condensed | None = None, K: np.ndarray | None =
     inf = np.full(nc, INF)
     lo = np.concatenate([np.tile(problem.u_lb, N) - t, -inf, np.tile(problem.h_lb, N) - He, np.zeros(nc)])
     hi = np.concatenate([np.tile(problem.u_ub, N) - t, np.tile(problem.h_ub, N) - He, inf, inf])
-    return CondensedQP(st, Hvv, g, Tv, HSu, lo, hi, constant, cd, e, t)
+    Hss = 2 * np.tile(problem.rho_quadratic, N) if problem.rho_quadratic is not None else np.zeros(nc)
+    return CondensedQP(st, Hvv, Hss, g, Tv, HSu, lo, hi, constant, cd, e, t)
 
 
 def unpack(qp: CondensedQP, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,7 @@ terms, x0, references, weights, bounds), so one model is built per shape and
 re-solved each MPC step.
 
     min  sum_{k=1}^{N-1} (x_k - xr_k)' Q (x_k - xr_k) + (x_N - xr_N)' P (x_N - xr_N)
-         + sum_k u_k' R u_k + sum_k rho . s_k
+         + sum_k u_k' R u_k + sum_k (rho . s_k + rho2 . s_k^2)
     s.t. x_0 = x0,  x_{k+1} = A_k x_k + B_k u_k + c_k,  u_lb <= u_k <= u_ub,
          H x_{k+1} - s_k <= h_ub,  H x_{k+1} + s_k >= h_lb
 
@@ -72,6 +72,12 @@ def _set(param, array):
                        else {i: float(v) for i, v in enumerate(arr)})
 
 
+def _rho2(problem) -> np.ndarray:
+    """Quadratic slack weights (zeros when the problem has none)."""
+    c = len(problem.constraint_names)
+    return np.zeros(c) if problem.rho_quadratic is None else np.asarray(problem.rho_quadratic, float)
+
+
 def build_cftoc_model(N: int, n: int, m: int, c: int, problem_dense_weights: bool = True) -> pyo.ConcreteModel:
     """The sparse CFTOC for a shape (N stages, n states, m decisions, c state constraints).
 
@@ -95,6 +101,7 @@ def build_cftoc_model(N: int, n: int, m: int, c: int, problem_dense_weights: boo
     M.h_lb = pyo.Param(C, **z)
     M.h_ub = pyo.Param(C, **z)
     M.rho = pyo.Param(C, **z)
+    M.rho2 = pyo.Param(C, **z)
     M.x = pyo.Var(range(N + 1), S, initialize=0.0)
     M.u = pyo.Var(K, L, initialize=0.0)
     M.s = pyo.Var(K, C, initialize=0.0, bounds=(0.0, None))
@@ -117,7 +124,7 @@ def build_cftoc_model(N: int, n: int, m: int, c: int, problem_dense_weights: boo
         e = [M.x[k + 1, i] - M.xr[k, i] for i in S]
         terms += [W[i, j] * e[i] * e[j] for i in S for j in S if i == j or problem_dense_weights]
         terms += [M.R[a, b] * M.u[k, a] * M.u[k, b] for a in L for b in L]
-        terms += [M.rho[ci] * M.s[k, ci] for ci in C]
+        terms += [M.rho[ci] * M.s[k, ci] + M.rho2[ci] * M.s[k, ci] ** 2 for ci in C]
     M.cost = pyo.Objective(expr=pyo.quicksum(terms))
     return M
 
@@ -148,14 +155,14 @@ class CFTOC:
 
     #: Param components in model order; the compiled parameter vector is their
     #: C-order ravel concatenated (checked against Pyomo's order in the tests).
-    PARAMS = ("A", "B", "c", "x0", "xr", "Q", "P", "R", "u_lb", "u_ub", "H", "h_lb", "h_ub", "rho")
+    PARAMS = ("A", "B", "c", "x0", "xr", "Q", "P", "R", "u_lb", "u_ub", "H", "h_lb", "h_ub", "rho", "rho2")
 
     def parameter_vector(self, problem) -> np.ndarray:
         """All of a problem's numbers in the order of the model's mutable Params."""
         c = len(problem.constraint_names)
         parts = [problem.A, problem.B, problem.affine(), problem.x0, problem.x_ref, problem.Q, problem.P,
                  problem.R, problem.u_lb, problem.u_ub]
-        parts += [problem.H, problem.h_lb, problem.h_ub, problem.rho] if c else []
+        parts += [problem.H, problem.h_lb, problem.h_ub, problem.rho, _rho2(problem)] if c else []
         return np.concatenate([np.asarray(a, float).ravel() for a in parts])
 
     def sync_model(self) -> None:
@@ -181,6 +188,7 @@ class CFTOC:
             _set(M.h_lb, problem.h_lb)
             _set(M.h_ub, problem.h_ub)
             _set(M.rho, problem.rho)
+            _set(M.rho2, _rho2(problem))
 
     def _ensure_model(self, problem) -> None:
         shape = (problem.N, problem.n, problem.m, len(problem.constraint_names))

@@ -150,6 +150,7 @@ class NMPC:
         M.h_lb = pyo.Param(range(c), **z)
         M.h_ub = pyo.Param(range(c), **z)
         M.rho = pyo.Param(range(c), **z)
+        M.rho2 = pyo.Param(range(c), **z)
         M.kappa = pyo.Param(range(N), **z)
         M.speed = pyo.Param(initialize=1.0, mutable=True)
         M.x = pyo.Var(range(N + 1), range(len(S)), initialize=0.0)
@@ -185,7 +186,7 @@ class NMPC:
             mapped = self._cost_map(nxt)
             terms += [wq[i] * (mapped[i] - M.xr[k, i]) ** 2 for i in range(n_cost)]
             terms += [M.R[l] * M.u[k, l] ** 2 for l in range(m)]
-            terms += [M.rho[ci] * M.s[k, ci] for ci in range(c)]
+            terms += [M.rho[ci] * M.s[k, ci] + M.rho2[ci] * M.s[k, ci] ** 2 for ci in range(c)]
         M.cost = pyo.Objective(expr=pyo.quicksum(terms))
         self.model = M
         self.session = IpoptSession(M, self.options, self.warm_start)
@@ -208,7 +209,8 @@ class NMPC:
         parts = [x0, problem.W0, problem.x_ref, np.diag(problem.Q), np.diag(problem.P), np.diag(problem.R),
                  problem.u_lb, problem.u_ub]
         if self._nc:
-            parts += [problem.h_lb, problem.h_ub, problem.rho]
+            rho2 = np.zeros(self._nc) if problem.rho_quadratic is None else problem.rho_quadratic
+            parts += [problem.h_lb, problem.h_ub, problem.rho, rho2]
         parts += [problem.kappa, [speed]]
         return np.concatenate([np.asarray(a, float).ravel() for a in parts])
 

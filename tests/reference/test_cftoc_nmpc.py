@@ -72,3 +72,19 @@ def test_nmpc_reports_failure_status():
     x = V.Plant(p, V.make_tire(p)).state_vector(u=50.0, y=1.0, r=0.1)
     sol = nm.solve(build_problem(p, s, x, np.zeros(8), np.zeros(6)), x)
     assert sol.status == "iteration_limit" and not sol.ok and "iterations" in sol.message
+
+
+def test_cftoc_agrees_with_qp_when_constraints_cannot_be_met():
+    """Slack in use: both formulations carry the same L1 + quadratic slack price."""
+    from realtime.qp import solve_problem
+    p = V.load_vehicle("dallara_av21")
+    s = paper_settings(p, path_model=True)
+    x = V.Plant(p, V.make_tire(p)).state_vector(u=50.0, y=0.5, r=0.5)   # r far above mu g / u
+    prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+    qp = solve_problem(prob, "osqp", eps_abs=1e-9, eps_rel=1e-9)
+    ref = CFTOC().solve(prob)
+    assert qp.ok and ref.ok and qp.slack.max() > 0.05
+    span = prob.u_ub - prob.u_lb
+    assert np.max(np.abs(qp.u - ref.u) / span) < DU_TOL
+    assert ref.cost == pytest.approx(qp.objective, rel=COST_TOL)
+    assert np.allclose(ref.slack, qp.slack, atol=1e-6)
