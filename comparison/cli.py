@@ -106,6 +106,19 @@ def build_parser() -> argparse.ArgumentParser:
     cc.add_argument("--out-dir", default="out/crosscheck", help="folder for plots and CSV files")
     cc.set_defaults(handler="comparison.crosscheck")
 
+    rg = sub.add_parser(
+        "regress", help="recompute the closed-loop metric tables and compare them with data/golden",
+        description="Run the CI-sized scenario suite (or the named scenarios), compare every metric with "
+                    "its golden value and per-metric tolerance, print what moved, exit 1 on a regression. "
+                    "--update rewrites the golden tables on purpose: review the diff before committing.")
+    rg.add_argument("scenario", nargs="*", help="scenarios (default: the CI suite)")
+    rg.add_argument("--update", action="store_true", help="rewrite the golden tables")
+    rg.add_argument("--steps", type=int, default=None, help="closed-loop steps (default: the suite's)")
+    rg.add_argument("--set", action="append", metavar="SETTING=VALUE",
+                    help="change an MPC setting for this run, e.g. R=120 (to see what a change moves)")
+    rg.add_argument("--golden-dir", default=None, help="folder of golden tables (default: data/golden)")
+    rg.set_defaults(handler="comparison.regress")
+
     sc = sub.add_parser("scenarios", help="list the shipped scenarios",
                         description="List the scenarios in data/scenarios with their vehicle and settings.")
     sc.set_defaults(handler="comparison.scenario_list")
