@@ -119,6 +119,25 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("--golden-dir", default=None, help="folder of golden tables (default: data/golden)")
     rg.set_defaults(handler="comparison.regress")
 
+    sw = sub.add_parser(
+        "sweep", help="run a grid or random design of closed loops on Dask, rows to Parquet as they finish",
+        description="Expand a sweep file (data/sweeps/*.toml or a path) into closed-loop runs, execute them as "
+                    "Dask tasks on a LocalCluster (default) or the cluster at --scheduler, and write one Parquet "
+                    "row per run as it finishes.  Rerunning skips rows already written; a failing run records "
+                    "its error in its row.")
+    sw.add_argument("sweep", help="sweep file (name in data/sweeps or a path)")
+    sw.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (tcp://host:8786)")
+    sw.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: CPU count)")
+    sw.add_argument("--out", default="results.parquet", help="output dataset folder (part files)")
+    sw.set_defaults(handler="comparison.sweep")
+
+    sr = sub.add_parser("sweep-report", help="summary tables and plots of a sweep's results",
+                        description="Tables of success and worst metrics per swept parameter, a lateral-error "
+                                    "plot and a success map, from a sweep's Parquet rows.")
+    sr.add_argument("results", help="the sweep's output folder")
+    sr.add_argument("--out-dir", default="out/sweep", help="folder for the plots")
+    sr.set_defaults(handler="comparison.sweep_report")
+
     sc = sub.add_parser("scenarios", help="list the shipped scenarios",
                         description="List the scenarios in data/scenarios with their vehicle and settings.")
     sc.set_defaults(handler="comparison.scenario_list")
@@ -137,7 +156,7 @@ def main(argv=None) -> int:
     module = importlib.import_module(args.handler)
     try:
         return module.run(args)
-    except (VehicleFileError, ScenarioFileError, UserError, ValueError) as exc:
+    except (VehicleFileError, ScenarioFileError, UserError, ValueError, FileNotFoundError) as exc:
         print(f"latstab {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into head and the like

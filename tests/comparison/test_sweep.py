@@ -1,0 +1,101 @@
+"""Dask sweeps: deterministic rows, resumable after a kill, failures recorded as rows."""
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from comparison.sweep import SweepFileError, TIMING_PREFIX, done_ids, load_sweep, read_results, run_sweep
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _values(df):
+    cols = [c for c in df.columns if not c.startswith(TIMING_PREFIX)]
+    return df[cols].sort_values("run_id").reset_index(drop=True)
+
+
+def test_ci_sweep_same_rows_with_one_and_two_workers(tmp_path):
+    spec = load_sweep("ci")
+    assert len(spec["runs"]) >= 24
+    one = run_sweep(spec, tmp_path / "one", workers=1)
+    two = run_sweep(spec, tmp_path / "two", workers=2)
+    assert one["ran"] == two["ran"] == len(spec["runs"]) and one["errors"] == two["errors"] == 0
+    a, b = read_results(tmp_path / "one"), read_results(tmp_path / "two")
+    pd.testing.assert_frame_equal(_values(a), _values(b))
+    assert (a.status == "ok").all() and a["max_abs_e_y"].gt(0).all()
+    # resuming a finished sweep runs nothing
+    again = run_sweep(spec, tmp_path / "two", workers=2)
+    assert again["ran"] == 0 and again["skipped"] == len(spec["runs"])
+
+
+def _wait_for_rows(out: Path, n: int, proc, timeout=120):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if len(done_ids(out)) >= n:
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"sweep ended early: {proc.stdout.read()}")
+        time.sleep(0.05)
+    raise AssertionError("sweep produced no rows in time")
+
+
+def test_killed_sweep_loses_no_finished_row_and_resumes_the_rest(tmp_path):
+    out = tmp_path / "res"
+    cmd = [sys.executable, "-m", "comparison.cli", "sweep", "ci", "--workers", "1", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    _wait_for_rows(out, 5, proc)
+    os.killpg(proc.pid, signal.SIGKILL)     # the client, the scheduler and the worker, mid-sweep
+    proc.wait()
+    before = read_results(out)
+    n_before = len(before)
+    assert 5 <= n_before < 24 and (before.status == "ok").all()
+    counts = run_sweep(load_sweep("ci"), out, workers=2)
+    assert counts["skipped"] == n_before and counts["ran"] == 24 - n_before
+    after = read_results(out)
+    assert len(after) == 24 and after.run_id.is_unique
+    kept = after[after.run_id.isin(before.run_id)]
+    pd.testing.assert_frame_equal(_values(kept), _values(before))
+
+
+def test_killed_worker_loses_no_row(tmp_path):
+    import psutil
+    out = tmp_path / "res"
+    cmd = [sys.executable, "-m", "comparison.cli", "sweep", "ci", "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    _wait_for_rows(out, 3, proc)
+    workers = [c for c in psutil.Process(proc.pid).children(recursive=True)
+               if "spawn" in " ".join(c.cmdline()) or "multiprocessing" in " ".join(c.cmdline())]
+    assert workers, "no worker process found"
+    workers[0].kill()
+    assert proc.wait(timeout=300) == 0, proc.stdout.read()
+    rows = read_results(out)
+    assert len(rows) == 24 and rows.run_id.is_unique and (rows.status == "ok").all()
+
+
+def test_failing_run_is_a_row_not_the_end(tmp_path):
+    sweep = tmp_path / "bad.toml"
+    sweep.write_text('scenario = "dallara_overtake_nominal"\nsteps = 5\n[grid]\n"run.speed" = [0.5, 50.0]\n')
+    counts = run_sweep(load_sweep(sweep), tmp_path / "o", workers=1)
+    rows = read_results(tmp_path / "o").set_index("run.speed")
+    assert counts["errors"] == 1 and rows.loc[0.5, "status"] == "error" and "minimum" in rows.loc[0.5, "error"]
+    assert rows.loc[50.0, "status"] == "ok"
+
+
+@pytest.mark.parametrize("text, key", [
+    ('scenario = "dallara_overtake_nominal"\n[grid]\n"run.sped" = [1.0]\n', "run.sped"),
+    ('scenario = "dallara_overtake_nominal"\n[grid]\n"controller.horizon" = [1]\n', "controller.horizon"),
+    ('scenario = "dallara_overtake_nominal"\n[random]\nn = 0\n', "random.n"),
+    ('scenario = "dallara_overtake_nominal"\ncontrollers = ["fast"]\n', "controllers"),
+])
+def test_bad_sweep_files(tmp_path, text, key):
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    with pytest.raises(SweepFileError, match=f"'{key}'"):
+        load_sweep(path)
