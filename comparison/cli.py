@@ -128,7 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("sweep", help="sweep file (name in data/sweeps or a path)")
     sw.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (tcp://host:8786)")
     sw.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: CPU count)")
-    sw.add_argument("--out", default="results.parquet", help="output dataset folder (part files)")
+    sw.add_argument("--out", default="results.parquet",
+                    help="output Parquet dataset: a folder of part files, read with pandas.read_parquet(folder)")
+    sw.add_argument("--trajectories", action="store_true",
+                    help="also keep every run's trajectory under OUT/_trajectories/<run_id>.parquet")
     sw.set_defaults(handler="comparison.sweep")
 
     sr = sub.add_parser("sweep-report", help="summary tables and plots of a sweep's results",

@@ -133,12 +133,16 @@ def load_sweep(path) -> dict:
             "runs": runs, "path": str(p)}
 
 
-def execute_run(params: dict) -> dict:
-    """Run one closed loop and return its row (parameters, metrics, status).  Never raises."""
+def execute_run(params: dict, with_trajectory: bool = False):
+    """Run one closed loop and return its row (parameters, metrics, status).  Never raises.
+
+    With ``with_trajectory`` returns ``(row, trajectory DataFrame or None)``.
+    """
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     row = dict(params)
     t0 = time.perf_counter()
+    df = None
     try:
         from vehicle.scenarios import load_scenario
         from .closed_loop import run_closed_loop
@@ -172,6 +176,8 @@ def execute_run(params: dict) -> dict:
     except Exception as exc:  # noqa: BLE001 - a failed run is a row, never the end of the sweep
         row["status"], row["error"] = "error", f"{type(exc).__name__}: {exc}"
     row[TIMING_PREFIX + "run_s"] = time.perf_counter() - t0
+    if with_trajectory:
+        return row, df
     return row
 
 
@@ -191,6 +197,17 @@ def write_row(out: Path, row: dict) -> None:
     os.replace(tmp, out / f"part-{row['run_id']}.parquet")
 
 
+def write_trajectory(out: Path, rid: str, df: pd.DataFrame) -> None:
+    """A run's trajectory under ``<out>/_trajectories`` (the leading _ keeps it out of the row dataset)."""
+    folder = out / "_trajectories"
+    folder.mkdir(parents=True, exist_ok=True)
+    frame = df.reset_index()
+    frame["flags"] = frame["flags"].astype(str)
+    tmp = folder / f".{rid}.parquet.tmp"
+    frame.to_parquet(tmp, index=False)
+    os.replace(tmp, folder / f"{rid}.parquet")
+
+
 def read_results(out) -> pd.DataFrame:
     """All rows of a sweep output, ordered by run id."""
     out = Path(out)
@@ -200,8 +217,13 @@ def read_results(out) -> pd.DataFrame:
     return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True).sort_values("run_id").reset_index(drop=True)
 
 
-def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = None, progress=None) -> dict:
+def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = None, progress=None,
+              trajectories: bool = False) -> dict:
     """Expand, skip what is done, run the rest on Dask, write rows as they arrive.
+
+    ``trajectories`` also keeps each run's closed-loop DataFrame as
+    ``<out>/_trajectories/<run_id>.parquet`` (written before its row, so a row
+    implies its trajectory).
 
     Returns counts: ``{"total", "skipped", "ran", "errors"}``.
     """
@@ -222,13 +244,19 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
                                host="127.0.0.1", silence_logs=40)
         client = Client(cluster)
     try:
-        futures = [client.submit(execute_run, r, key=f"run-{r['run_id']}", pure=False, retries=2) for r in todo]
+        futures = [client.submit(execute_run, r, trajectories, key=f"run-{r['run_id']}", pure=False, retries=2)
+                   for r in todo]
         for fut in as_completed(futures):
+            traj = None
             try:
                 row = fut.result()
+                if trajectories:
+                    row, traj = row
             except Exception as exc:  # noqa: BLE001 - a lost task still gets its row
                 params = next(r for r in todo if f"run-{r['run_id']}" == fut.key)
                 row = {**params, "status": "error", "error": f"{type(exc).__name__}: {exc}"}
+            if traj is not None:
+                write_trajectory(out, row["run_id"], traj)
             write_row(out, row)
             counts["ran"] += 1
             counts["errors"] += row.get("status") != "ok"
@@ -246,7 +274,8 @@ def run(args) -> int:
     spec = load_sweep(args.sweep)
     bar = Progress(f"sweep {spec['name']}")
     t0 = time.perf_counter()
-    counts = run_sweep(spec, args.out, args.scheduler, args.workers, progress=bar.update)
+    counts = run_sweep(spec, args.out, args.scheduler, args.workers, progress=bar.update,
+                       trajectories=args.trajectories)
     bar.close()
     wall = time.perf_counter() - t0
     rate = counts["ran"] / wall * 60 if counts["ran"] else 0.0

@@ -79,6 +79,17 @@ def test_killed_worker_loses_no_row(tmp_path):
     assert len(rows) == 24 and rows.run_id.is_unique and (rows.status == "ok").all()
 
 
+def test_trajectories_are_kept_and_the_dataset_reads_with_pandas(tmp_path):
+    sweep = tmp_path / "t.toml"
+    sweep.write_text('scenario = "ev_torque_vectoring"\nsteps = 6\n[grid]\n"controller.N" = [5, 10]\n')
+    run_sweep(load_sweep(sweep), tmp_path / "o", workers=1, trajectories=True)
+    rows = pd.read_parquet(tmp_path / "o")                # the folder is one Parquet dataset
+    assert len(rows) == 2 and set(rows["controller.N"]) == {5, 10}
+    for rid in rows.run_id:
+        traj = pd.read_parquet(tmp_path / "o" / "_trajectories" / f"{rid}.parquet")
+        assert len(traj) == 6 and {"t", "r", "r_d", "torque_rl"} <= set(traj.columns)
+
+
 def test_failing_run_is_a_row_not_the_end(tmp_path):
     sweep = tmp_path / "bad.toml"
     sweep.write_text('scenario = "dallara_overtake_nominal"\nsteps = 5\n[grid]\n"run.speed" = [0.5, 50.0]\n')
