@@ -110,3 +110,16 @@ def test_bad_sweep_files(tmp_path, text, key):
     path.write_text(text)
     with pytest.raises(SweepFileError, match=f"'{key}'"):
         load_sweep(path)
+
+
+def test_sweep_on_a_running_cluster_by_address(tmp_path):
+    from dask.distributed import LocalCluster
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('scenario = "dallara_overtake_nominal"\nsteps = 5\n[grid]\n"run.speed" = [45.0, 50.0]\n')
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                      host="127.0.0.1") as cluster:
+        counts = run_sweep(load_sweep(sweep), tmp_path / "o", scheduler=cluster.scheduler_address)
+        assert counts["ran"] == 2 and counts["errors"] == 0
+        # the user's cluster is left running
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1")
+    assert len(read_results(tmp_path / "o")) == 2
