@@ -110,9 +110,8 @@ def summarize(per: pd.DataFrame) -> pd.DataFrame:
 
 def plot(per: pd.DataFrame, traj: pd.DataFrame, out_dir: Path) -> list[Path]:
     """Agreement, timing and trajectory plots as PNG files; returns their paths."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plotting import pyplot, save
+    plt = pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     name = per.attrs.get("scenario", "scenario")
     paths = []
@@ -123,10 +122,7 @@ def plot(per: pd.DataFrame, traj: pd.DataFrame, out_dir: Path) -> list[Path]:
     ax.axhline(COST_TOL, color="C1", ls="--", lw=0.8, label=f"cost tolerance {COST_TOL:g}")
     ax.set(xlabel="time [s]", ylabel="realtime vs reference", title=f"{name}: OSQP QP vs Pyomo/Ipopt CFTOC")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    paths.append(out_dir / "agreement.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(save(fig, out_dir / "agreement.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     bins = np.logspace(np.log10(max(min(per.realtime_step_time.min(), per.reference_time.min()), 1e-5)),
@@ -136,10 +132,7 @@ def plot(per: pd.DataFrame, traj: pd.DataFrame, out_dir: Path) -> list[Path]:
     ax.set_xscale("log")
     ax.set(xlabel="seconds", ylabel="steps", title=f"{name}: time per step")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    paths.append(out_dir / "timing.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(save(fig, out_dir / "timing.png"))
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     if "steer_fl" in traj and traj["steer_fl"].abs().max() > 0:
@@ -164,10 +157,7 @@ def plot(per: pd.DataFrame, traj: pd.DataFrame, out_dir: Path) -> list[Path]:
         a.legend(fontsize=7, loc="best")
         a.grid(alpha=0.3)
     axes[0].set_title(f"{name}: realtime controller on the nonlinear plant")
-    fig.tight_layout()
-    paths.append(out_dir / "trajectory.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(save(fig, out_dir / "trajectory.png"))
     return paths
 
 

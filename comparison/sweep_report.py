@@ -36,9 +36,8 @@ def summarize(df: pd.DataFrame) -> dict[str, pd.DataFrame]:
 
 def plot(df: pd.DataFrame, out_dir: Path) -> list[Path]:
     """Lateral error against the first swept key (one line per second key), and a success map."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plotting import pyplot, save
+    plt = pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     keys = [k for k in swept_keys(df) if pd.api.types.is_numeric_dtype(df[k])]
     ok = df[df.status == "ok"]
@@ -56,10 +55,7 @@ def plot(df: pd.DataFrame, out_dir: Path) -> list[Path]:
     if hue:
         ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    paths.append(out_dir / "error_vs_parameter.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(save(fig, out_dir / "error_vs_parameter.png"))
     if hue and "within_margins" in ok:
         piv = ok.pivot_table(index=hue, columns=x, values="within_margins", aggfunc="mean")
         fig, ax = plt.subplots(figsize=(7, 4))
@@ -68,10 +64,7 @@ def plot(df: pd.DataFrame, out_dir: Path) -> list[Path]:
         ax.set_yticks(range(len(piv.index)), [f"{v:g}" for v in piv.index])
         ax.set(xlabel=x, ylabel=hue, title="share of runs within margins (no rear-slip/RI violation, |alpha| <= 0.1)")
         fig.colorbar(im, ax=ax)
-        fig.tight_layout()
-        paths.append(out_dir / "success_map.png")
-        fig.savefig(paths[-1], dpi=120)
-        plt.close(fig)
+        paths.append(save(fig, out_dir / "success_map.png"))
     return paths
 
 

@@ -44,12 +44,18 @@ def _wait_for_rows(out: Path, n: int, proc, timeout=120):
     raise AssertionError("sweep produced no rows in time")
 
 
-def test_killed_sweep_loses_no_finished_row_and_resumes_the_rest(tmp_path):
-    out = tmp_path / "res"
-    cmd = [sys.executable, "-m", "comparison.cli", "sweep", "ci", "--workers", "1", "--out", str(out)]
+def _start_sweep(out: Path, workers: int, rows: int):
+    """``latstab sweep ci`` in its own process group, returned once ``rows`` rows exist."""
+    cmd = [sys.executable, "-m", "comparison.cli", "sweep", "ci", "--workers", str(workers), "--out", str(out)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
-    _wait_for_rows(out, 5, proc)
+    _wait_for_rows(out, rows, proc)
+    return proc
+
+
+def test_killed_sweep_loses_no_finished_row_and_resumes_the_rest(tmp_path):
+    out = tmp_path / "res"
+    proc = _start_sweep(out, workers=1, rows=5)
     os.killpg(proc.pid, signal.SIGKILL)     # the client, the scheduler and the worker, mid-sweep
     proc.wait()
     before = read_results(out)
@@ -66,10 +72,7 @@ def test_killed_sweep_loses_no_finished_row_and_resumes_the_rest(tmp_path):
 def test_killed_worker_loses_no_row(tmp_path):
     import psutil
     out = tmp_path / "res"
-    cmd = [sys.executable, "-m", "comparison.cli", "sweep", "ci", "--workers", "2", "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
-    _wait_for_rows(out, 3, proc)
+    proc = _start_sweep(out, workers=2, rows=3)
     workers = [c for c in psutil.Process(proc.pid).children(recursive=True)
                if "spawn" in " ".join(c.cmdline()) or "multiprocessing" in " ".join(c.cmdline())]
     assert workers, "no worker process found"
