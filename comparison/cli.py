@@ -141,6 +141,42 @@ def build_parser() -> argparse.ArgumentParser:
     sr.add_argument("--out-dir", default="out/sweep", help="folder for the plots")
     sr.set_defaults(handler="comparison.sweep_report")
 
+    ru = sub.add_parser("run", help="one controller through one scenario on the nonlinear plant",
+                        description="Closed loop of one controller; prints its metrics, writes the trajectory "
+                                    "CSV and the paper's plots.")
+    ru.add_argument("scenario", help="scenario name or TOML path")
+    ru.add_argument("--controller", choices=("realtime", "realtime-trajectory", "cftoc", "nmpc"),
+                    default="realtime", help="controller")
+    ru.add_argument("--steps", type=int, default=None, help="steps (default: the scenario's)")
+    ru.add_argument("--noise", action="append", metavar="STATE=SD",
+                    help="measurement noise standard deviation on a plant state, e.g. v_y=0.05")
+    ru.add_argument("--seed", type=int, default=0, help="noise seed")
+    ru.add_argument("--out-dir", default="out/run", help="folder for CSV and plots")
+    ru.set_defaults(handler="comparison.run_cmd")
+
+    co = sub.add_parser(
+        "compare", help="realtime vs CFTOC vs NMPC in closed loop: metrics, cost ratio, timings, overlays",
+        description="Run each controller through the scenario on the nonlinear plant; print tracking, slip, "
+                    "RI, constraint and timing figures side by side with the closed-loop cost ratio to the "
+                    "NMPC, the open-loop agreement of the realtime QP with the CFTOC, and write overlay plots.")
+    co.add_argument("scenario", help="scenario name or TOML path")
+    co.add_argument("--controllers", nargs="+", default=["realtime", "cftoc", "nmpc"],
+                    choices=("realtime", "realtime-trajectory", "cftoc", "nmpc"), help="controllers")
+    co.add_argument("--steps", type=int, default=None, help="steps (default: the scenario's)")
+    co.add_argument("--every", type=int, default=5, help="open-loop agreement on every k-th step (0: skip)")
+    co.add_argument("--out-dir", default="out/compare", help="folder for plots and CSV")
+    co.set_defaults(handler="comparison.compare")
+
+    rp = sub.add_parser("report", help="one self-contained HTML report of the comparison tables and plots",
+                        description="Run 'compare' for each scenario and write a single HTML file with the "
+                                    "tables and the plots inlined.")
+    rp.add_argument("scenario", nargs="+", help="scenarios")
+    rp.add_argument("--controllers", nargs="+", default=["realtime", "cftoc", "nmpc"],
+                    choices=("realtime", "realtime-trajectory", "cftoc", "nmpc"), help="controllers")
+    rp.add_argument("--steps", type=int, default=None, help="steps (default: each scenario's)")
+    rp.add_argument("--out", default="out/report.html", help="the HTML file")
+    rp.set_defaults(handler="comparison.report")
+
     sc = sub.add_parser("scenarios", help="list the shipped scenarios",
                         description="List the scenarios in data/scenarios with their vehicle and settings.")
     sc.set_defaults(handler="comparison.scenario_list")

@@ -40,3 +40,40 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     out["final_r"] = float(df.r.iloc[-1])
     out["not_optimal"] = int((df.status != "optimal").sum())
     return out
+
+
+def closed_loop_cost(df: pd.DataFrame, scenario) -> float:
+    """The MPC's stage cost summed along the realized closed loop.
+
+    Sum over steps of (x_k - xr_k)' Q (x_k - xr_k) in the model's states, plus
+    the input cost R on the applied increments W_k - W_{k-1} of the active
+    actuators (the paper's U).  The same number for every controller, so
+    J_LMPC / J_NMPC compares closed loops on one scale.
+    """
+    from vehicle.geometry import ACTUATORS
+    from vehicle.models import vhs
+    from vehicle.problem import decision_map
+    s, p = scenario.settings, scenario.vehicle
+    roll = vhs.ROLL_SIGN if p.model == "vhs" else 1.0
+    if p.model == "general_ev":
+        states = {"v_y": df.v_y, "r": df.r - df.r_d, "phi": df.phi, "phi_dot": df.phi_dot}
+        for w in WHEELS:
+            states[f"omega_{w}"] = df[f"omega_{w}"] - df.u / p.R_w
+        order = ["v_y", "r", "phi", "phi_dot"] + [f"omega_{w}" for w in WHEELS]
+    else:
+        states = {"y": df.e_y, "e_y": df.e_y, "v_y": df.v_y, "r": df.r if s.path_model else df.r - df.r_d,
+                  "phi": roll * df.phi, "phi_dot": roll * df.phi_dot}
+        from .closed_loop import ReferenceGenerator
+        gen = ReferenceGenerator(scenario)
+        psi_ref = [gen({"x": x, "y": y, "psi": ps, "v_y": v})["psi_ref"]
+                   for x, y, ps, v in zip(df.x, df.y, df.psi, df.v_y)]
+        states["e_psi"] = df.psi - np.array(psi_ref)
+        order = ["e_y", "e_psi", "v_y", "r", "phi", "phi_dot"] if s.path_model else ["y", "v_y", "r", "phi", "phi_dot"]
+    X = np.column_stack([np.asarray(states[k], float) for k in order])
+    J = float(np.einsum("ki,i,ki->", X, np.asarray(s.Q, float), X))
+    names, G = decision_map(s)
+    W = df[list(ACTUATORS)].to_numpy()
+    dW = np.diff(W, axis=0, prepend=W[:1])
+    # the decisions' increments: least squares through G (exact for the tied steer)
+    dU = np.linalg.lstsq(G, dW.T, rcond=None)[0].T
+    return J + float(np.einsum("kl,l,kl->", dU, np.asarray(s.R, float), dU))

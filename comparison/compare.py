@@ -1,0 +1,136 @@
+"""``latstab compare``: realtime vs reference controllers in closed loop on one scenario.
+
+Each controller drives the nonlinear plant through the same scenario.  The
+table has, per controller, the tracking, slip, RI and constraint figures on
+the plant, the closed-loop cost and its ratio to the NMPC's, and the solve
+times.  Beside it, the open-loop agreement of the realtime QP with the CFTOC
+on a sample of the realtime run's problems.  Plots overlay the controllers in
+the paper's figures: the Dallara trajectories, slip angles and tire loads,
+or the EV's yaw rate against r_d and its wheel speeds.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from vehicle.geometry import WHEELS
+from vehicle.scenarios import load_scenario
+
+from .closed_loop import run_closed_loop
+from .crosscheck import crosscheck
+from .metrics import closed_loop_cost, trajectory_metrics
+from .plotting import pyplot, save
+from .tables import format_frame
+
+
+def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), steps=None, agreement_every=5,
+                        progress=None):
+    """Closed loops of several controllers; returns (metrics table, {name: trajectory}, agreement frame)."""
+    sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    trajs, rows = {}, []
+    n = steps or sc.steps
+    for i, ctrl in enumerate(controllers):
+        df = run_closed_loop(sc, ctrl, steps=n,
+                             progress=(lambda d, t, l, i=i: progress(i * n + d, len(controllers) * n, l))
+                             if progress else None)
+        trajs[ctrl] = df
+        m = trajectory_metrics(df, sc)
+        m["closed_loop_cost"] = closed_loop_cost(df, sc)
+        st = df.solve_time.iloc[1:] if len(df) > 1 else df.solve_time
+        m.update({"solve_p50_ms": st.median() * 1e3, "solve_p99_ms": st.quantile(0.99) * 1e3,
+                  "solve_max_ms": st.max() * 1e3})
+        rows.append({"controller": ctrl, **m})
+    table = pd.DataFrame(rows).set_index("controller")
+    if "nmpc" in table.index:
+        table["cost_ratio_vs_nmpc"] = table.closed_loop_cost / table.closed_loop_cost["nmpc"]
+    agreement = None
+    if agreement_every:
+        agreement, _ = crosscheck(sc, steps=n, every=agreement_every)
+    return table, trajs, agreement
+
+
+def plot_comparison(sc, trajs: dict, out_dir: Path) -> list[Path]:
+    """The paper's figures with one line per controller, and a solve-time histogram."""
+    plt = pyplot()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    if sc.vehicle.model == "vhs":
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        for name, df in trajs.items():
+            ax.plot(df.x, df.y, label=name)
+        for cx, cy in sc.reference["checkpoints"]:
+            ax.plot(cx, cy, "k*", ms=10)
+        ax.set(xlabel="x [m]", ylabel="y [m]", title=f"{sc.name}: trajectories (stars: checkpoints)")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        paths.append(save(fig, out_dir / "trajectories.png"))
+        for quantity, label, fname in (("alpha", "slip angle [rad]", "slip_angles.png"),
+                                       ("F_z", "tire load [N]", "tire_loads.png")):
+            fig, axes = plt.subplots(len(trajs), 1, figsize=(8, 2.6 * len(trajs)), sharex=True, squeeze=False)
+            for ax, (name, df) in zip(axes[:, 0], trajs.items()):
+                for w in WHEELS:
+                    ax.plot(df.index, df[f"{quantity}_{w}"], label=w)
+                if quantity == "alpha":
+                    ax.axhline(0.1, color="k", ls=":", lw=0.8)
+                    ax.axhline(-0.1, color="k", ls=":", lw=0.8)
+                ax.set(ylabel=label, title=name)
+                ax.legend(fontsize=7, ncol=4)
+                ax.grid(alpha=0.3)
+            axes[-1, 0].set_xlabel("time [s]")
+            paths.append(save(fig, out_dir / fname))
+    else:
+        fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for name, df in trajs.items():
+            axes[0].plot(df.index, df.r, label=f"r, {name}")
+        first = next(iter(trajs.values()))
+        axes[0].plot(first.index, first.r_d, "k--", label="r_d")
+        axes[0].set(ylabel="yaw rate [rad/s]", title=f"{sc.name}: yaw rate against desired")
+        axes[0].legend(fontsize=8)
+        for name, df in trajs.items():
+            for w in WHEELS:
+                axes[1].plot(df.index, df[f"omega_{w}"], label=f"{w} {name}")
+        axes[1].set(xlabel="time [s]", ylabel="wheel speed [rad/s]")
+        axes[1].legend(fontsize=6, ncol=4)
+        for a in axes:
+            a.grid(alpha=0.3)
+        paths.append(save(fig, out_dir / "yaw_rate_wheel_speeds.png"))
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    all_t = np.concatenate([df.solve_time.iloc[1:].to_numpy() for df in trajs.values()])
+    bins = np.logspace(np.log10(max(all_t.min(), 1e-5)), np.log10(all_t.max()), 40)
+    for name, df in trajs.items():
+        ax.hist(df.solve_time.iloc[1:], bins=bins, alpha=0.6, label=name)
+    ax.set_xscale("log")
+    ax.set(xlabel="solve time per step [s]", ylabel="steps", title=f"{sc.name}: solve times")
+    ax.legend()
+    paths.append(save(fig, out_dir / "solve_times.png"))
+    return paths
+
+
+COLUMNS = ["max_abs_e_y", "rms_e_y", "checkpoint_error_1", "checkpoint_error_2", "rms_yaw_error",
+           "max_abs_alpha", "max_abs_RI", "violations_rear_slip", "worst_rear_slip", "violations_yaw_rate",
+           "worst_yaw_rate", "violations_RI", "closed_loop_cost", "cost_ratio_vs_nmpc", "solve_p50_ms",
+           "solve_p99_ms", "solve_max_ms", "not_optimal"]
+
+
+def run(args) -> int:
+    from .progress import Progress
+    sc = load_scenario(args.scenario)
+    bar = Progress(f"compare {sc.name}")
+    table, trajs, agreement = compare_controllers(sc, tuple(args.controllers), args.steps, args.every,
+                                                  progress=bar.update)
+    bar.close()
+    cols = [c for c in COLUMNS if c in table]
+    print(format_frame(table[cols].T, f"{sc.name}: closed loop on the nonlinear plant", 4))
+    if agreement is not None:
+        ok = agreement[(agreement.reference_status == "optimal") & (agreement.realtime_status == "optimal")]
+        print(f"\nopen-loop agreement, realtime QP vs CFTOC on {len(agreement)} of the realtime run's problems: "
+              f"max |du|/range {ok.du_scaled.max():.2e}, max cost gap {ok.cost_gap.max():.2e}")
+    out = Path(args.out_dir) / sc.name
+    paths = plot_comparison(sc, trajs, out)
+    table.to_csv(out / "metrics.csv")
+    for name, df in trajs.items():
+        df.to_csv(out / f"trajectory_{name}.csv")
+    print(f"wrote {', '.join(str(p) for p in paths)}, metrics.csv and trajectory_*.csv in {out}")
+    return 0

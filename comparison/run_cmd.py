@@ -1,0 +1,34 @@
+"""``latstab run``: one controller through one scenario, metrics and plots."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from vehicle.scenarios import load_scenario
+
+from .closed_loop import run_closed_loop
+from .compare import plot_comparison
+from .metrics import closed_loop_cost, trajectory_metrics
+from .tables import format_frame
+
+
+def run(args) -> int:
+    from .progress import Progress
+    sc = load_scenario(args.scenario)
+    bar = Progress(f"run {sc.name}")
+    noise = dict(item.split("=") for item in (args.noise or []))
+    df = run_closed_loop(sc, args.controller, steps=args.steps, noise={k: float(v) for k, v in noise.items()},
+                         seed=args.seed, progress=bar.update)
+    bar.close()
+    m = trajectory_metrics(df, sc)
+    m["closed_loop_cost"] = closed_loop_cost(df, sc)
+    m["solve_p50_ms"] = df.solve_time.median() * 1e3
+    m["solve_max_ms"] = df.solve_time.max() * 1e3
+    print(format_frame(pd.Series(m, name=args.controller).to_frame(), f"{sc.name}, {args.controller}", 5))
+    out = Path(args.out_dir) / sc.name
+    paths = plot_comparison(sc, {args.controller: df}, out)
+    path = out / f"trajectory_{args.controller}.csv"
+    df.to_csv(path)
+    print(f"wrote {path} and {', '.join(str(p) for p in paths)}")
+    return 0
