@@ -40,11 +40,39 @@ class LineRef:
 
 
 class ReferenceGenerator:
-    """The scenario's reference at each step (paper Section III, MODEL_NOTES 4)."""
+    """The scenario's reference at each step (paper Section III, MODEL_NOTES 4).
+
+    For the VHS car the path-model reference is the steady-state trim of the
+    road (:mod:`vehicle.trim`): on a bank or in a turn the car must crab, and
+    the controller is asked only for deviations from that.
+    """
 
     def __init__(self, scenario):
         self.sc = scenario
         self.k_cp = 0
+        self.s = None
+        self._trims = {}
+        self._tire = V.make_tire(scenario.vehicle)
+
+    def trim(self, kappa: float, bank: float):
+        """Cached trim at (kappa, bank); None where the tires cannot hold it."""
+        key = (round(kappa, 10), round(bank, 10))
+        if key not in self._trims:
+            from vehicle.trim import trim
+            try:
+                t = trim(self.sc.vehicle, self._tire, self.sc.speed, bank, kappa)
+                self._trims[key] = t if abs(t.v_y) < 0.3 * self.sc.speed else None
+            except ValueError:
+                self._trims[key] = None
+        return self._trims[key]
+
+    def _trim_ref(self, kappa: float, bank: float) -> tuple[np.ndarray, float]:
+        from vehicle.models.vhs import ROLL_SIGN
+        from vehicle.trim import trim_reference
+        t = self.trim(kappa, bank)
+        if t is None:
+            return np.array([0.0, 0.0, 0.0, self.sc.speed * kappa, 0.0, 0.0]), np.nan
+        return trim_reference(t, True, ROLL_SIGN), t.max_abs_alpha
 
     def __call__(self, state: dict) -> dict:
         sc, p = self.sc, self.sc.vehicle
@@ -53,7 +81,20 @@ class ReferenceGenerator:
         if ref["kind"] == "yaw_rate":
             r_d = V.desired_yaw_rate(p, u, ref["delta_d"])
             x_ref = np.array([0.0, r_d, 0.0, 0.0, *(4 * [u / p.R_w])])
-            return {"x_ref": x_ref, "r_d": r_d, "y_ref": 0.0, "psi_ref": 0.0, "e_y": np.nan, "target": None}
+            return {"x_ref": x_ref, "r_d": r_d, "y_ref": 0.0, "psi_ref": 0.0, "e_y": np.nan, "target": None,
+                    "bank": sc.bank, "kappa": 0.0, "trim_alpha": 0.0}
+        if ref["kind"] == "oval":
+            track, N, dt = ref["track"], sc.settings.N, sc.dt
+            s, e_y, e_psi = track.project(state["x"], state["y"], state["psi"], self.s)
+            self.s = s
+            stages = [s + u * dt * (k + 1) for k in range(N)]
+            kappa = np.array([track.curvature(sk) for sk in stages])
+            bank = track.bank(s)
+            refs = [self._trim_ref(kap, track.bank(sk)) for kap, sk in zip(kappa, stages)]
+            x_ref = np.array([r[0] for r in refs])
+            return {"x_ref": x_ref, "r_d": u * track.curvature(s), "y_ref": state["y"] - e_y,
+                    "psi_ref": state["psi"] - e_psi, "e_y": e_y, "target": None, "bank": bank,
+                    "kappa": kappa, "s": s, "trim_alpha": self._trim_ref(track.curvature(s), bank)[1]}
         cps = ref["checkpoints"]
         while self.k_cp < len(cps) and state["x"] >= cps[self.k_cp][0]:
             self.k_cp += 1
@@ -71,26 +112,48 @@ class ReferenceGenerator:
         r_d = V.desired_yaw_rate(p, u, delta_d)
         # model_state reads e_y = y - y_ref and e_psi = psi - psi_ref
         y_ref, psi_ref = state["y"] - e_y, line.psi
+        trim_alpha = 0.0
         if sc.settings.path_model:
-            x_ref = np.zeros(6)
+            x_ref, trim_alpha = self._trim_ref(0.0, sc.bank) if sc.bank else (np.zeros(6), 0.0)
         else:  # the paper's 5-state model: y re-zeroed on the checkpoint, yaw rate toward it
             y_ref = ty
             x_ref = np.array([0.0, 0.0, r_d, 0.0, 0.0])
-        return {"x_ref": x_ref, "r_d": r_d, "y_ref": y_ref, "psi_ref": psi_ref, "e_y": e_y, "target": target}
+        return {"x_ref": x_ref, "r_d": r_d, "y_ref": y_ref, "psi_ref": psi_ref, "e_y": e_y, "target": target,
+                "bank": sc.bank, "kappa": 0.0, "trim_alpha": trim_alpha}
+
+
+def _start_trim(scenario):
+    """The oval's start is in the trim of its front straight (the car is already running a lap)."""
+    if scenario.reference["kind"] != "oval":
+        return None
+    track = scenario.reference["track"]
+    from vehicle.trim import trim
+    try:
+        return trim(scenario.vehicle, V.make_tire(scenario.vehicle), scenario.speed, track.bank(0.0),
+                    track.curvature(0.0))
+    except ValueError:
+        return None
 
 
 def initial_state(scenario, plant) -> np.ndarray:
-    """Plant state at t = 0: origin, heading 0, scenario speed (EV wheels at the given speed)."""
+    """Plant state at t = 0: origin, heading 0, scenario speed (EV wheels at the given speed);
+    on the oval, the front straight's trim (side-slip, crab angle, roll)."""
     vals = {"u": scenario.speed}
     if scenario.omega is not None:
         vals.update({f"omega_{w}": scenario.omega for w in WHEELS if f"omega_{w}" in plant.states})
+    t = _start_trim(scenario)
+    if t is not None:
+        vals.update(v_y=t.v_y, phi=t.phi, psi=t.e_psi)
     return plant.state_vector(**vals)
 
 
 def initial_actuation(scenario) -> np.ndarray:
-    """W0 at t = 0 from the scenario's initial torques (no steer)."""
+    """W0 at t = 0 from the scenario's initial torques (and the trim steer on the oval)."""
     W = np.zeros(8)
     W[0::2] = scenario.torque
+    t = _start_trim(scenario)
+    if t is not None:
+        W[1] = W[3] = t.steer
     return W
 
 
@@ -141,7 +204,10 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
         if noise:
             for s, sd in noise.items():
                 seen[names.index(s)] += sd * rng.normal()
-        out = ctrl.step(seen, W, ref["x_ref"], bank=sc.bank, y_ref=ref["y_ref"], psi_ref=ref["psi_ref"])
+        if ref["bank"] != plant.env.bank:      # the oval's bank changes along the track
+            plant.env = V.Environment(bank=ref["bank"], hold_speed=True)
+        out = ctrl.step(seen, W, ref["x_ref"], bank=ref["bank"], kappa=ref["kappa"], y_ref=ref["y_ref"],
+                        psi_ref=ref["psi_ref"])
         W = out.command
         diag = plant.diagnostics(x, W)
         row = {"t": k * sc.dt, **state}
@@ -154,7 +220,8 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                 row[f"sigma_{w}"] = diag[f"sigma_{w}"]
         ri = rollover_index(pp, state["phi"], state["phi_dot"])
         ra = rear_slip(p, state["u"], state["v_y"], state["r"])
-        row.update({"RI": ri, "r_d": ref["r_d"], "e_y": ref["e_y"], "rear_slip": ra,
+        row.update({"RI": ri, "r_d": ref["r_d"], "e_y": ref["e_y"], "rear_slip": ra, "bank": ref["bank"],
+                    "trim_alpha": ref["trim_alpha"], "s": ref.get("s", np.nan),
                     "margin_rear_slip": p.alpha_max - abs(ra), "margin_yaw_rate": r_max - abs(state["r"]),
                     "margin_RI": p.RI_max - abs(ri), "solve_time": out.solve_time, "step_time": out.step_time,
                     "iterations": out.iterations, "status": out.status, "flags": ",".join(out.flags),

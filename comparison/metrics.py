@@ -10,7 +10,9 @@ from vehicle.geometry import WHEELS
 def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     """Tracking, stability and constraint figures of one closed-loop run.
 
-    Keys: ``rms_e_y``, ``max_abs_e_y`` [m] (checkpoint scenarios),
+    Keys: ``rms_e_y``, ``max_abs_e_y`` [m] (checkpoint and oval scenarios),
+    ``road_demand_alpha`` and ``controller_added_alpha`` [rad] (the trim's
+    slip on a bank or in a turn, and the largest slip beyond it),
     ``rms_yaw_error``, ``max_abs_yaw_error`` [rad/s] (r - r_d), ``max_abs_alpha``
     [rad], ``max_abs_RI`` [-], ``violations_<c>`` (steps beyond the bound) and
     ``worst_<c>`` (largest excess, physical units) for rear slip, yaw rate and
@@ -19,10 +21,11 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     that were not optimal.
     """
     out = {}
-    if scenario.reference["kind"] == "checkpoints":
+    if scenario.reference["kind"] in ("checkpoints", "oval"):
         e = df.e_y.to_numpy()
         out["rms_e_y"] = float(np.sqrt(np.nanmean(e**2)))
         out["max_abs_e_y"] = float(np.nanmax(np.abs(e)))
+    if scenario.reference["kind"] == "checkpoints":
         for i, (cx, cy) in enumerate(scenario.reference["checkpoints"]):
             x = df.x.to_numpy()
             if x[-1] >= cx:
@@ -30,7 +33,13 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     yaw = (df.r - df.r_d).to_numpy()
     out["rms_yaw_error"] = float(np.sqrt(np.mean(yaw**2)))
     out["max_abs_yaw_error"] = float(np.max(np.abs(yaw)))
-    out["max_abs_alpha"] = float(df[[f"alpha_{w}" for w in WHEELS]].abs().to_numpy().max())
+    alpha = df[[f"alpha_{w}" for w in WHEELS]].abs().to_numpy()
+    out["max_abs_alpha"] = float(alpha.max())
+    if "trim_alpha" in df and np.nanmax(df.trim_alpha.to_numpy(dtype=float), initial=0.0) > 0:
+        # what the road demands (steady-state trim) beside what the controller adds on top
+        trim_a = df.trim_alpha.to_numpy(dtype=float)
+        out["road_demand_alpha"] = float(np.nanmax(trim_a))
+        out["controller_added_alpha"] = float(np.nanmax(alpha.max(axis=1) - trim_a))
     out["max_abs_RI"] = float(df.RI.abs().max())
     for name, col in (("rear_slip", "margin_rear_slip"), ("yaw_rate", "margin_yaw_rate"), ("RI", "margin_RI")):
         excess = -df[col].to_numpy()

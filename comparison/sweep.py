@@ -13,6 +13,9 @@ optional ``steps``, and a design:
   ``key = [low, high]`` over the same keys;
 * ``[fixed]``: the same keys held at one value for every run.
 
+``scenario`` may itself be a grid key (a list of scenario names); without
+``steps`` each run takes its scenario's own step count (one lap on the oval).
+
 Each run gets a stable ``run_id`` (a hash of its parameters), so a sweep
 can be resumed: rows already in the output are skipped.  Runs execute as
 Dask tasks (a LocalCluster of worker processes by default, or the cluster at
@@ -48,6 +51,8 @@ class SweepFileError(ValueError):
 
 
 def _check_key(path, key):
+    if key == "scenario":
+        return
     kind, _, name = key.partition(".")
     if kind not in _KEY_KINDS or not name:
         raise SweepFileError(path, key, f"keys are run.<field>, controller.<setting> or model_error.<vehicle field>")
@@ -91,8 +96,8 @@ def load_sweep(path) -> dict:
     from .controllers import CONTROLLERS
     if not isinstance(controllers, list) or not controllers or any(c not in CONTROLLERS for c in controllers):
         raise SweepFileError(p, "controllers", f"must be a list from {CONTROLLERS}, got {controllers!r}")
-    steps = raw.get("steps", base.steps)
-    if not isinstance(steps, int) or steps < 1:
+    steps = raw.get("steps")   # None: each run's scenario's own step count
+    if steps is not None and (not isinstance(steps, int) or steps < 1):
         raise SweepFileError(p, "steps", f"must be a positive integer, got {steps!r}")
     fixed = dict(raw.get("fixed", {}))
     for key in fixed:
@@ -103,6 +108,12 @@ def load_sweep(path) -> dict:
         _check_key(p, key)
         if not isinstance(values, list) or not values:
             raise SweepFileError(p, f"grid.{key}", "must be a non-empty list of values")
+        if key == "scenario":
+            for name in values:
+                try:
+                    load_scenario(name)
+                except ValueError as exc:
+                    raise SweepFileError(p, "grid.scenario", str(exc)) from None
     if grid:
         keys = sorted(grid)
         designs += [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
@@ -124,7 +135,7 @@ def load_sweep(path) -> dict:
     runs = []
     for design in designs:
         for ctrl in controllers:
-            params = {**fixed, **design, "controller": ctrl, "scenario": base.name, "steps": steps}
+            params = {"scenario": base.name, **fixed, **design, "controller": ctrl, "steps": steps}
             runs.append({"run_id": run_id(params), **params})
     ids = [r["run_id"] for r in runs]
     if len(set(ids)) != len(ids):

@@ -11,9 +11,13 @@ A scenario file in ``data/scenarios`` has top-level ``name``, ``description``,
 * ``[controller]``: any :class:`vehicle.problem.MPCSettings` field (the rest
   are the paper's, :func:`vehicle.problem.paper_settings`);
 * ``[reference]``: ``kind = "checkpoints"`` with ``checkpoints = [[x, y], ...]``
-  [m] (Dallara overtake) or ``kind = "yaw_rate"`` with ``delta_d`` [rad]
-  (the EV's driver steering request);
-* ``[initial]``: ``torque`` (4 values) [N m], ``omega`` [rad/s] (EV wheel speeds).
+  [m] (Dallara overtake), ``kind = "oval"`` with optional ``radius``,
+  ``straight`` [m], ``bank_turn``, ``bank_front``, ``bank_back`` [rad]
+  (:class:`vehicle.track.Oval`; lap tracking of its centre line), or
+  ``kind = "yaw_rate"`` with ``delta_d`` [rad] (the EV's driver request);
+* ``[initial]``: ``torque`` (4 values) [N m], ``omega`` [rad/s] (EV wheel speeds);
+* ``[vehicle_changes]``: numeric vehicle fields that differ in this scenario
+  (controller and plant alike), e.g. ``alpha_max``.
 
 Every key is checked on load; an unknown, missing or out-of-range key fails
 with the file, the key and the reason.
@@ -119,7 +123,7 @@ def _typed(path, key, value, kind):
 def parse_scenario(raw: dict, path) -> Scenario:
     """Validate a parsed scenario document."""
     raw = dict(raw)
-    known = {"name", "description", "vehicle", "run", "controller", "reference", "initial"}
+    known = {"name", "description", "vehicle", "vehicle_changes", "run", "controller", "reference", "initial"}
     for key in raw:
         if key not in known:
             raise ScenarioFileError(path, key, f"unknown key; expected {sorted(known)}")
@@ -131,6 +135,17 @@ def parse_scenario(raw: dict, path) -> Scenario:
         vp = Path(vehicle_ref)
         vehicle_ref = str(vp if vp.is_absolute() else Path(path).parent / vp)
     vehicle = load_vehicle(vehicle_ref)
+    changes = dict(raw.get("vehicle_changes", {}))
+    if changes:
+        numeric = {f.name for f in fields(VehicleParams) if f.type in ("float", float)}
+        for key, value in changes.items():
+            if key not in numeric:
+                raise ScenarioFileError(path, f"vehicle_changes.{key}", f"unknown numeric vehicle field")
+            changes[key] = _typed(path, f"vehicle_changes.{key}", value, float)
+        try:
+            vehicle = vehicle.replace(**changes)
+        except ValueError as exc:
+            raise ScenarioFileError(path, "vehicle_changes", str(exc)) from None
     run = dict(raw["run"])
     vals = {}
     for key, item in run.items():
@@ -179,13 +194,28 @@ def parse_scenario(raw: dict, path) -> Scenario:
         ref["checkpoints"] = tuple((float(a), float(b)) for a, b in cps)
         if vehicle.model != "vhs":
             raise ScenarioFileError(path, "reference.kind", "checkpoints need a VHS vehicle")
+    elif kind == "oval":
+        if vehicle.model != "vhs":
+            raise ScenarioFileError(path, "reference.kind", "the oval needs a VHS vehicle")
+        geom = {}
+        for key in ("radius", "straight", "bank_turn", "bank_front", "bank_back"):
+            if key in ref:
+                geom[key] = _typed(path, f"reference.{key}", ref[key], float)
+        try:
+            from .track import Oval
+            ref["track"] = Oval(**geom)
+        except ValueError as exc:
+            raise ScenarioFileError(path, "reference", str(exc)) from None
+        if not settings.path_model:
+            raise ScenarioFileError(path, "controller.path_model", "the oval needs the path-tracking model (true)")
     elif kind == "yaw_rate":
         if not isinstance(ref.get("delta_d"), (int, float)) or abs(ref["delta_d"]) > 1:
             raise ScenarioFileError(path, "reference.delta_d", "must be a steer angle in rad within +-1")
         ref["delta_d"] = float(ref["delta_d"])
     else:
-        raise ScenarioFileError(path, "reference.kind", f"must be 'checkpoints' or 'yaw_rate', got {kind!r}")
-    extra = set(ref) - {"kind", "checkpoints", "delta_d"}
+        raise ScenarioFileError(path, "reference.kind", f"must be 'checkpoints', 'oval' or 'yaw_rate', got {kind!r}")
+    extra = set(ref) - {"kind", "checkpoints", "delta_d", "track", "radius", "straight", "bank_turn",
+                        "bank_front", "bank_back"}
     if extra:
         raise ScenarioFileError(path, f"reference.{sorted(extra)[0]}", "unknown key")
     init = dict(raw.get("initial", {}))

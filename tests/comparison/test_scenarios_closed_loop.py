@@ -96,3 +96,21 @@ def test_crosscheck_command_prints_table_and_writes_plots(tmp_path, capsys):
     assert rc == 0 and "all scenarios agree" in out and "max_du_scaled" in out
     for f in ("agreement.png", "timing.png", "trajectory.png", "crosscheck.csv"):
         assert (tmp_path / "ev_torque_vectoring" / f).stat().st_size > 1000
+
+
+def test_oval_starts_in_trim_and_tracks_the_centre_line():
+    sc = load_scenario("oval_30")
+    assert sc.reference["track"].length == pytest.approx(2414, abs=1)
+    df = run_closed_loop(sc, "realtime", steps=40)
+    assert (df.status == "optimal").all()
+    assert abs(df.e_y.iloc[0]) < 1e-9 and df.e_y.abs().max() < 0.5
+    assert df.bank.iloc[0] == pytest.approx(np.radians(9)) and df.trim_alpha.iloc[0] > 0
+    assert df.s.iloc[-1] == pytest.approx(39 * 0.05 * 30.0, rel=0.01)
+
+
+def test_bank_scenario_reports_road_demand_beside_controller_slip():
+    from comparison.metrics import trajectory_metrics
+    sc = load_scenario("dallara_overtake_bank23")
+    assert sc.vehicle.alpha_max == 0.2                    # vehicle_changes applied
+    m = trajectory_metrics(run_closed_loop(sc, "realtime", steps=30), sc)
+    assert 0.1 < m["road_demand_alpha"] < 0.11 and m["controller_added_alpha"] >= 0

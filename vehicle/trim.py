@@ -1,0 +1,88 @@
+"""Steady-state trim of the nonlinear plant: what the road itself demands.
+
+Model card
+----------
+At speed u [m/s], on a road of bank phi_r [rad], following a line of
+curvature kappa [1/m] with yaw rate r = u kappa, find the side-slip velocity
+v_y [m/s], roll angle phi [rad] and front steer delta [rad] (both front wheels)
+at which the plant's v_y_dot, r_dot and phi_ddot vanish (phi_dot = 0).  On a
+banked straight the car must crab: holding a line across a 23 degree bank
+takes about 0.1 rad of slip at the Dallara's tire stiffness.  The path error
+that keeps the car on the line is e_psi = -atan(v_y/u).
+
+The MPC reference built from a trim asks the controller only for deviations
+from it, so its effort and the slip it adds can be read off separately.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import fsolve
+
+from .geometry import ACTUATORS, WHEELS
+from .ops import SCALAR
+from .plant import Environment, corner_forces, plant_rhs, plant_states
+
+
+@dataclass(frozen=True)
+class Trim:
+    """Steady state: side-slip v_y [m/s], yaw rate r [rad/s], roll phi [rad] (ISO),
+    front steer [rad], heading error e_psi [rad], slip angles per wheel [rad]."""
+
+    speed: float
+    bank: float
+    kappa: float
+    v_y: float
+    r: float
+    phi: float
+    steer: float
+    e_psi: float
+    alpha: dict
+
+    @property
+    def max_abs_alpha(self) -> float:
+        """Largest slip angle the road demands [rad]."""
+        return max(abs(a) for a in self.alpha.values())
+
+
+def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0) -> Trim:
+    """Steady cornering (or crabbing) state of the VHS plant; raises if none is found."""
+    env = Environment(bank=bank, hold_speed=True)
+    names = plant_states(p)
+    r = speed * kappa
+
+    def state(z):
+        x = dict.fromkeys(names, 0.0)
+        x.update(u=speed, v_y=z[0], r=r, phi=z[1])
+        return x
+
+    def inputs(z):
+        w = dict.fromkeys(ACTUATORS, 0.0)
+        w["steer_fl"] = w["steer_fr"] = z[2]
+        return w
+
+    def resid(z):
+        d = plant_rhs(state(z), inputs(z), p, tire, env, SCALAR)
+        return [d["v_y"], d["r"], d["phi_dot"]]
+
+    # several starts (the saturated Dugoff branch has far-away spurious roots): keep the
+    # converged solution with the least side-slip
+    best, msg = None, ""
+    for v0 in (0.0, -0.02 * speed, 0.02 * speed, -0.1 * speed, 0.1 * speed):
+        z, info, ok, msg = fsolve(resid, [v0, 0.0, p.wheelbase * kappa], full_output=True, xtol=1e-12)
+        if ok == 1 and max(abs(v) for v in resid(z)) < 1e-6 and (best is None or abs(z[0]) < abs(best[0])):
+            best = z
+    if best is None:
+        raise ValueError(f"no steady state at u = {speed} m/s, bank = {bank} rad, kappa = {kappa} 1/m "
+                         f"(the tires cannot hold it): {msg}")
+    z = best
+    f = corner_forces(state(z), inputs(z), p, tire, env, SCALAR)
+    return Trim(speed=speed, bank=bank, kappa=kappa, v_y=float(z[0]), r=r, phi=float(z[1]), steer=float(z[2]),
+                e_psi=float(-np.arctan2(z[0], speed)), alpha={w: float(f[f"alpha_{w}"]) for w in WHEELS})
+
+
+def trim_reference(t: Trim, path_model: bool, roll_sign: float) -> np.ndarray:
+    """The VHS model's state vector at the trim (e_y = 0 / y = 0)."""
+    body = [t.v_y, t.r, roll_sign * t.phi, 0.0]
+    return np.array(([0.0, t.e_psi] if path_model else [0.0]) + body)
