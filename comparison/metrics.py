@@ -45,6 +45,7 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
         excess = -df[col].to_numpy()
         out[f"violations_{name}"] = int((excess > 1e-9).sum())
         out[f"worst_{name}"] = float(max(0.0, excess.max()))
+    out["binding_constraint"] = binding_constraint(df, scenario)
     out["final_y"] = float(df.y.iloc[-1])
     out["final_r"] = float(df.r.iloc[-1])
     out["not_optimal"] = int((df.status != "optimal").sum())
@@ -86,3 +87,19 @@ def closed_loop_cost(df: pd.DataFrame, scenario) -> float:
     # the decisions' increments: least squares through G (exact for the tied steer)
     dU = np.linalg.lstsq(G, dW.T, rcond=None)[0].T
     return J + float(np.einsum("kl,l,kl->", dU, np.asarray(s.R, float), dU))
+
+
+def binding_constraint(df: pd.DataFrame, scenario, tail: float = 0.1, within: float = 0.02) -> str:
+    """The state constraint(s) the run settles on: margin below ``within`` of the bound over the
+    last ``tail`` of the run ("none" when the reference is tracked freely)."""
+    p = scenario.vehicle
+    from vehicle.derived import yaw_rate_bound
+    n = max(1, int(len(df) * tail))
+    end = df.iloc[-n:]
+    bounds = {"rear_slip": p.alpha_max, "yaw_rate": yaw_rate_bound(p, scenario.speed), "RI": p.RI_max}
+    margins = {k: float(end[f"margin_{k}"].min()) / b for k, b in bounds.items()}
+    if p.model == "general_ev":
+        sig = end[[f"sigma_{w}" for w in WHEELS]].abs().to_numpy().max()
+        margins["wheel_slip"] = (p.lambda_max - sig) / p.lambda_max
+    names = [k for k, v in margins.items() if v < within]
+    return ",".join(names) if names else "none"

@@ -73,7 +73,8 @@ def compute(scenario: str, steps: int, settings_changes: dict | None = None) -> 
     per, _ = crosscheck(sc, steps=min(steps, 20), every=5)
     m["crosscheck_max_du_scaled"] = float(per.du_scaled.max())
     m["crosscheck_max_cost_gap"] = float(per.cost_gap.max())
-    rows = [{"metric": k, "value": v, "abs_tol": _tolerance(k)[0], "rel_tol": _tolerance(k)[1]} for k, v in m.items()]
+    rows = [{"metric": k, "value": v, "abs_tol": _tolerance(k)[0], "rel_tol": _tolerance(k)[1]} for k, v in m.items()
+            if not isinstance(v, str)]
     return pd.DataFrame(rows).set_index("metric")
 
 
