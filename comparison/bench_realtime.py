@@ -10,9 +10,7 @@ creates a new solver every step (what the paper's authors did).
 """
 from __future__ import annotations
 
-import json
 import platform
-import sys
 import time
 
 import numpy as np

@@ -25,7 +25,7 @@ def _img(path: Path) -> str:
 def build_report(scenarios, controllers=("realtime", "cftoc", "nmpc"), steps=None, work_dir=Path("out/report"),
                  progress=None) -> str:
     """The report's HTML text (images inlined)."""
-    parts = [f"<h1>latstab: realtime MPC vs Pyomo/Ipopt reference</h1>",
+    parts = ["<h1>latstab: realtime MPC vs Pyomo/Ipopt reference</h1>",
              f'<p class="note">{_dt.datetime.now().isoformat(timespec="seconds")}; {html.escape(machine())}</p>']
     for name in scenarios:
         sc = load_scenario(name)

@@ -55,7 +55,7 @@ def _check_key(path, key):
         return
     kind, _, name = key.partition(".")
     if kind not in _KEY_KINDS or not name:
-        raise SweepFileError(path, key, f"keys are run.<field>, controller.<setting> or model_error.<vehicle field>")
+        raise SweepFileError(path, key, "keys are run.<field>, controller.<setting> or model_error.<vehicle field>")
     from vehicle.params import VehicleParams
     from vehicle.problem import MPCSettings
     allowed = {"run": {"speed", "bank", "mu_scale", "state_error", "plant_tire"},

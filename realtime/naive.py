@@ -22,7 +22,7 @@ def solve_naive(problem) -> tuple[np.ndarray, dict]:
     """
     import casadi as ca
     t0 = time.perf_counter()
-    N, n, m = problem.N, problem.n, problem.m
+    N, m = problem.N, problem.m
     c = len(problem.constraint_names)
     U = ca.SX.sym("U", m, N)
     S = ca.SX.sym("S", c, N)

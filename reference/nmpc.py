@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import pyomo.environ as pyo
 
-from vehicle.derived import rollover_coefficients, wheel_speed_bounds
+from vehicle.derived import rollover_coefficients
 from vehicle.geometry import ACTUATORS, WHEELS
 from vehicle.models import vhs
 from vehicle.ops import MathOps
@@ -130,7 +130,7 @@ class NMPC:
     def _build(self, bank: float) -> None:
         s, p = self.settings, self.p
         self._bank = float(bank)
-        N, dt, h = s.N, s.dt, s.dt / self.substeps
+        N, h = s.N, s.dt / self.substeps
         S = self.states
         self._model_states = (("e_y", "e_psi") if s.path_model else ("y",)) + ("v_y", "r", "phi", "phi_dot") \
             if p.model == "vhs" else S

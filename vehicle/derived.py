@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from .geometry import FRONT, LEFT, WHEELS, lateral_offsets, longitudinal_offsets
+from .geometry import LEFT, WHEELS, lateral_offsets, longitudinal_offsets
 from .ops import NUMPY, MathOps
 from .params import GRAVITY, VehicleParams
 

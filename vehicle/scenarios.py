@@ -140,7 +140,7 @@ def parse_scenario(raw: dict, path) -> Scenario:
         numeric = {f.name for f in fields(VehicleParams) if f.type in ("float", float)}
         for key, value in changes.items():
             if key not in numeric:
-                raise ScenarioFileError(path, f"vehicle_changes.{key}", f"unknown numeric vehicle field")
+                raise ScenarioFileError(path, f"vehicle_changes.{key}", "unknown numeric vehicle field")
             changes[key] = _typed(path, f"vehicle_changes.{key}", value, float)
         try:
             vehicle = vehicle.replace(**changes)

@@ -1,6 +1,5 @@
 """``latstab run``, ``compare`` and ``report`` end to end (short runs)."""
 import numpy as np
-import pytest
 
 from comparison.cli import main
 from comparison.compare import compare_controllers

@@ -6,7 +6,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import vehicle as V
 from comparison.cli import main
 from comparison.closed_loop import LineRef, run_closed_loop
 from vehicle.scenarios import ScenarioFileError, load_scenario, shipped_scenarios

@@ -29,7 +29,6 @@ def test_nmpc_dynamics_are_the_plants_rk4():
     rng = np.random.default_rng(5)
     pos = {id(v): i for i, v in enumerate(c.variables)}
     z = np.zeros(c.n)
-    X = nm.initial_state(np.zeros(len(V.plant_states(p)))) * 0
     states = nm.states
     base = np.array([0.3, 0.02, 0.3, 0.08, 0.01, 0.05])
     for k in range(s.N + 1):

@@ -1,7 +1,6 @@
 """Derived quantities against independent statements of the same physics."""
 import math
 
-import numpy as np
 import pytest
 
 import vehicle as V
