@@ -11,10 +11,6 @@ import os
 import sys
 
 
-class UserError(Exception):
-    """An error in the user's input, reported without a traceback."""
-
-
 def _positive(text: str) -> float:
     try:
         value = float(text)
@@ -88,6 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     so.add_argument("scenario", help="scenario name or TOML path")
     so.add_argument("--step", type=int, required=True, help="closed-loop step K")
     so.add_argument("--formulation", choices=("cftoc", "nmpc"), default="cftoc", help="reference formulation")
+    so.add_argument("--ipopt", action="append", metavar="KEY=VALUE",
+                    help="an Ipopt option, e.g. tol=1e-10 or max_iter=50 (repeatable; default tol 1e-8, mumps)")
     so.add_argument("--out", default=None, help="write the trajectory as CSV")
     so.set_defaults(handler="comparison.solve_cmd")
 
@@ -195,7 +193,7 @@ def main(argv=None) -> int:
     module = importlib.import_module(args.handler)
     try:
         return module.run(args)
-    except (VehicleFileError, ScenarioFileError, UserError, ValueError, FileNotFoundError) as exc:
+    except (VehicleFileError, ScenarioFileError, ValueError, FileNotFoundError) as exc:
         print(f"latstab {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into head and the like

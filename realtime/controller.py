@@ -150,12 +150,12 @@ class RealtimeMPC:
         if sol.status == "optimal" or sol.status == "inaccurate":
             if sol.status == "inaccurate":
                 flags.append("inaccurate")
-            u_plan, slack = sol.u, sol.slack
+            u_plan = sol.u
         else:
             flags.append("fallback")
             u_plan = self._fallback(problem)
-            slack = problem.violation(problem.simulate(u_plan)[1:])
-        X = problem.simulate(u_plan)
+        X = problem.simulate(u_plan)                 # once per step: slack, plan and cost all use it
+        slack = sol.slack if "fallback" not in flags else problem.violation(X[1:])
         scale = np.maximum(np.maximum(np.abs(problem.h_lb), np.abs(problem.h_ub)), 1e-12)
         if slack.size and np.max(slack / scale) > SLACK_FLAG:
             flags.append("slack")
@@ -165,7 +165,7 @@ class RealtimeMPC:
             flags=tuple(flags), iterations=sol.iterations, solve_time=sol.solve_time, step_time=t3 - t0,
             timings={"build": t1 - t0, "condense": t2 - t1, "solve": t3 - t2}, slack=slack,
             max_slack={name: float(slack[:, i].max(initial=0.0)) for i, name in enumerate(problem.constraint_names)},
-            cost=problem.cost(u_plan), problem=problem, solution=sol if "fallback" not in flags else None,
+            cost=problem.cost(u_plan, X), problem=problem, solution=sol if "fallback" not in flags else None,
         )
         self._prev = result
         return result

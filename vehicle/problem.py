@@ -196,9 +196,12 @@ class MPCProblem:
             X.append(self.A[j] @ X[-1] + self.B[j] @ u[j] + c[j])
         return np.array(X)
 
-    def cost(self, u: np.ndarray) -> float:
-        """Objective value of decisions u (N, m) with the least slacks they need."""
-        X = self.simulate(u)[1:]
+    def cost(self, u: np.ndarray, X: np.ndarray | None = None) -> float:
+        """Objective value of decisions u (N, m) with the least slacks they need.
+
+        ``X`` (N+1, n), the states u produces, saves simulating them again.
+        """
+        X = (self.simulate(u) if X is None else X)[1:]
         E = X - self.x_ref
         J = sum(e @ self.Q @ e for e in E[:-1]) + E[-1] @ self.P @ E[-1]
         J += sum(v @ self.R @ v for v in u)
@@ -212,10 +215,6 @@ class MPCProblem:
         """Constraint violation (N, c) in physical units of predicted states X (N, n)."""
         h = X @ self.H.T
         return np.maximum(0.0, np.maximum(h - self.h_ub, self.h_lb - h))
-
-    def full_increment(self, u0: np.ndarray) -> np.ndarray:
-        """The 8-actuator increment U = G u of one stage's decisions."""
-        return self.G @ u0
 
 
 def decision_map(settings: MPCSettings) -> tuple[tuple, np.ndarray]:
