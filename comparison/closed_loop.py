@@ -183,7 +183,8 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
     """
     sc = scenario
     pp = plant_params or sc.vehicle
-    plant = V.Plant(pp, V.make_tire(pp, sc.plant_tire, mu_scale=sc.mu_scale), V.Environment(bank=sc.bank))
+    plant = V.Plant(pp, V.make_tire(pp, sc.plant_tire, mu_scale=sc.mu_scale),
+                    V.Environment(bank=sc.bank, hold_speed=sc.hold_speed))
     ctrl = make_controller(controller, sc) if isinstance(controller, str) else controller
     names = plant.states
     x = initial_state(sc, plant)
@@ -205,7 +206,7 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
             for s, sd in noise.items():
                 seen[names.index(s)] += sd * rng.normal()
         if ref["bank"] != plant.env.bank:      # the oval's bank changes along the track
-            plant.env = V.Environment(bank=ref["bank"], hold_speed=True)
+            plant.env = V.Environment(bank=ref["bank"], hold_speed=sc.hold_speed)
         out = ctrl.step(seen, W, ref["x_ref"], bank=ref["bank"], kappa=ref["kappa"], y_ref=ref["y_ref"],
                         psi_ref=ref["psi_ref"])
         W = out.command

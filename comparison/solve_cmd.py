@@ -8,16 +8,16 @@ from vehicle.plant import plant_states
 from vehicle.scenarios import load_scenario
 
 from .closed_loop import ReferenceGenerator, run_closed_loop
-from .controllers import make_controller
 from .crosscheck import RecordingController
 from .tables import format_frame
 
 
-def solve_at_step(scenario, step: int, formulation: str = "cftoc"):
+def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict | None = None):
     """Drive the realtime controller to step K, then solve that step's problem by the reference.
 
     Returns (solution, problem, table) where table has one row per horizon
-    stage with the states and decisions.
+    stage with the states and decisions.  ``options`` are Ipopt options
+    (tol, max_iter, mumps_* ...) on top of the defaults.
     """
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     if not 0 <= step < sc.steps:
@@ -27,13 +27,15 @@ def solve_at_step(scenario, step: int, formulation: str = "cftoc"):
     prob = rec.record[step].problem
     if formulation == "cftoc":
         from reference.cftoc import CFTOC
-        sol = CFTOC().solve(prob)
+        sol = CFTOC(options).solve(prob)
     elif formulation == "nmpc":
         row = traj.iloc[step]
         x = row[list(plant_states(sc.vehicle))].to_numpy(dtype=float)
         # the reference line as the closed loop formed it at this step
         ref = ReferenceGenerator(sc)({k: row[k] for k in ("x", "y", "psi", "v_y")})
-        sol = make_controller("nmpc", sc).solver.solve(prob, x, y_ref=ref["y_ref"], psi_ref=ref["psi_ref"])
+        from reference.nmpc import NMPC
+        nmpc = NMPC(sc.vehicle, sc.settings, bank=sc.bank, options=options, speed=sc.speed)
+        sol = nmpc.solve(prob, x, y_ref=ref["y_ref"], psi_ref=ref["psi_ref"])
     else:
         raise ValueError(f"formulation must be cftoc or nmpc, got {formulation!r}")
     stages = pd.DataFrame(sol.x, columns=list(sol.states))
@@ -44,8 +46,26 @@ def solve_at_step(scenario, step: int, formulation: str = "cftoc"):
     return sol, prob, stages
 
 
+def ipopt_options(items) -> dict:
+    """``KEY=VALUE`` strings as Ipopt options (numbers where they parse as numbers)."""
+    out = {}
+    for item in items or []:
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--ipopt takes KEY=VALUE, got {item!r}")
+        for cast in (int, float):
+            try:
+                out[key] = cast(val)
+                break
+            except ValueError:
+                continue
+        else:
+            out[key] = val
+    return out
+
+
 def run(args) -> int:
-    sol, prob, stages = solve_at_step(args.scenario, args.step, args.formulation)
+    sol, prob, stages = solve_at_step(args.scenario, args.step, args.formulation, ipopt_options(args.ipopt))
     print(format_frame(stages, f"{args.formulation} at step {args.step} of {args.scenario} "
                                f"(N = {prob.N}, dt = {prob.dt:g} s)", 5))
     print(f"\nIpopt: {sol.status} ({sol.message}); {sol.iterations} iterations, {sol.solve_time * 1e3:.1f} ms; "

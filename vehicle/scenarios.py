@@ -7,7 +7,8 @@ A scenario file in ``data/scenarios`` has top-level ``name``, ``description``,
 
 * ``[run]``: ``speed`` [m/s], ``steps``, ``bank`` [rad], ``mu_scale`` [-],
   ``state_error`` [-] (the controller sees (1 - e) x: the paper's 5 % case),
-  ``plant_tire`` (dugoff | dugoff_small_angle | pacejka | linear);
+  ``plant_tire`` (dugoff | dugoff_small_angle | pacejka | linear), ``hold_speed``
+  (true: an ideal speed controller holds u, the paper's assumption);
 * ``[controller]``: any :class:`vehicle.problem.MPCSettings` field (the rest
   are the paper's, :func:`vehicle.problem.paper_settings`);
 * ``[reference]``: ``kind = "checkpoints"`` with ``checkpoints = [[x, y], ...]``
@@ -65,6 +66,9 @@ class Scenario:
         The controller sees (1 - state_error) times the plant's lateral, yaw and roll states.
     plant_tire : str
         Plant tire law.
+    hold_speed : bool
+        An ideal speed controller holds u (the paper's assumption); false lets
+        the plant's longitudinal force change it.
     reference : dict
         ``kind`` and its data (see the module card).
     torque, omega : tuple, float
@@ -83,6 +87,7 @@ class Scenario:
     mu_scale: float = 1.0
     state_error: float = 0.0
     plant_tire: str = "dugoff"
+    hold_speed: bool = True
     reference: dict = field(default_factory=dict)
     torque: tuple = (0.0, 0.0, 0.0, 0.0)
     omega: float | None = None
@@ -105,7 +110,8 @@ _RUN = {"speed": (float, lambda v: v >= 1.0, "must be >= 1 m/s"),
         "bank": (float, lambda v: abs(v) < 0.8, "must be within +-0.8 rad"),
         "mu_scale": (float, lambda v: 0 < v <= 2, "must be in (0, 2]"),
         "state_error": (float, lambda v: 0 <= v < 0.5, "must be in [0, 0.5)"),
-        "plant_tire": (str, lambda v: v in PLANT_TIRES, f"must be one of {PLANT_TIRES}")}
+        "plant_tire": (str, lambda v: v in PLANT_TIRES, f"must be one of {PLANT_TIRES}"),
+        "hold_speed": (bool, lambda v: True, "")}
 
 
 def _typed(path, key, value, kind):
@@ -116,6 +122,8 @@ def _typed(path, key, value, kind):
     if kind is int and isinstance(value, int) and not isinstance(value, bool):
         return value
     if kind is str and isinstance(value, str):
+        return value
+    if kind is bool and isinstance(value, bool):
         return value
     raise ScenarioFileError(path, key, f"must be {kind.__name__}, got {value!r}")
 

@@ -113,3 +113,19 @@ def test_bank_scenario_reports_road_demand_beside_controller_slip():
     assert sc.vehicle.alpha_max == 0.2                    # vehicle_changes applied
     m = trajectory_metrics(run_closed_loop(sc, "realtime", steps=30), sc)
     assert 0.1 < m["road_demand_alpha"] < 0.11 and m["controller_added_alpha"] >= 0
+
+
+def test_speed_is_a_plant_state_unless_held(tmp_path):
+    text = (DATA / "ev_torque_vectoring.toml").read_text().replace("steps = 250", "steps = 250\nhold_speed = false")
+    path = tmp_path / "free.toml"
+    path.write_text(text)
+    free = run_closed_loop(load_scenario(path), "realtime", steps=15)
+    held = run_closed_loop(load_scenario("ev_torque_vectoring"), "realtime", steps=15)
+    assert held.u.nunique() == 1
+    assert abs(free.u.iloc[-1] - free.u.iloc[0]) > 1e-4     # the wheels' net force changes u
+
+
+def test_solve_passes_ipopt_options(capsys):
+    assert main(["solve", "ev_torque_vectoring", "--step", "2", "--ipopt", "max_iter=1"]) == 1
+    assert "iteration_limit" in capsys.readouterr().out
+    assert main(["solve", "ev_torque_vectoring", "--step", "2", "--ipopt", "tol"]) == 2
