@@ -52,7 +52,17 @@ def silenced_stdout():
 
 
 class OSQPBackend:
-    """Persistent OSQP solver.
+    """Persistent OSQP solver, hard-constrained QP first.
+
+    Each solve first tries the QP without slacks (state constraints hard, a
+    third of the variables and half the dense rows, so a cheaper refactorization
+    and fewer ADMM iterations).  Its point is the optimum of the full
+    exact-penalty QP, with zero slack, when it is optimal and every state
+    constraint's multiplier is below that constraint's penalty rho (the
+    slacks' optimality condition at s = 0).  Otherwise (infeasible, iteration
+    budget, or a multiplier at or above rho: a violation would pay) the full
+    QP with slacks is solved.  Both solvers are set up once and then updated
+    with new values (fixed sparsity) and warm started.
 
     Parameters
     ----------
@@ -64,43 +74,124 @@ class OSQPBackend:
         Wall-time budget per solve [s] (None: unlimited).
     polish : bool
         Run OSQP's solution polishing (exact active set when it succeeds).
+    hard_first : bool
+        Try the slack-free QP first (default); false always solves the full QP.
+    hard_max_iter : int
+        Iteration budget of the hard attempt before the full QP takes over.
+    scaling : int
+        OSQP's Ruiz equilibration passes, redone on every matrix update.  The
+        pre-stabilized condensed QP is well conditioned already; two passes
+        take as few iterations as ten and cost half as much per update.
     """
 
     name = "osqp"
+    #: accept the hard point when |multiplier| <= (1 - CERT_MARGIN) rho
+    CERT_MARGIN = 1e-3
 
     def __init__(self, eps_abs: float = 1e-7, eps_rel: float = 1e-7, max_iter: int = 10000,
-                 time_limit: float | None = None, polish: bool = True):
+                 time_limit: float | None = None, polish: bool = True, hard_first: bool = True,
+                 hard_max_iter: int = 400, scaling: int = 2):
         self.settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, max_iter=int(max_iter), polishing=polish,
                              polish_refine_iter=5, verbose=False, warm_starting=True, adaptive_rho=True,
                              # OSQP checks convergence every 25 iterations by default; a warm-started
                              # MPC step often converges in fewer, so check every 5
-                             check_termination=5,
+                             check_termination=5, scaling=int(scaling),
                              time_limit=float(time_limit) if time_limit else 1e10)
-        self._solver = None
-        self._structure = None
+        self.hard_first = hard_first
+        self.hard_max_iter = int(hard_max_iter)
+        self._solver = self._structure = None
+        self._hard = self._hard_structure = None
+        self.last_hard = None          # (status, iterations) of the last hard attempt
+
+    def update_settings(self, **settings) -> None:
+        """Change OSQP settings (e.g. ``max_iter``, ``time_limit``) for the next solves, live solvers included."""
+        self.settings.update(settings)
+        for solver, hard in ((self._solver, False), (self._hard, True)):
+            if solver is not None:
+                kw = dict(settings)
+                if hard and "max_iter" in kw:
+                    kw["max_iter"] = min(self.hard_max_iter, int(kw["max_iter"]))
+                solver.update_settings(**kw)
+
+    def _persistent(self, which, structure, P_pattern, Px, q, A_pattern, Ax, lo, hi, **overrides):
+        import osqp
+        solver, known = (self._hard, self._hard_structure) if which == "hard" else (self._solver, self._structure)
+        if solver is None or known is not structure:
+            solver = osqp.OSQP()
+            P = P_pattern.copy()
+            P.data = Px
+            A = A_pattern.copy()
+            A.data = Ax
+            with silenced_stdout():
+                solver.setup(P, q, A, lo, hi, **{**self.settings, **overrides})
+            if which == "hard":
+                self._hard, self._hard_structure = solver, structure
+            else:
+                self._solver, self._structure = solver, structure
+        else:
+            solver.update(q=q, l=lo, u=hi, Px=Px, Ax=Ax)
+        return solver
 
     def solve(self, qp: CondensedQP, warm_x: np.ndarray | None = None, warm_y: np.ndarray | None = None) -> QPSolution:
         """Solve ``qp``; set up on first use or a new structure, else update values."""
-        import osqp
         st = qp.structure
-        Px, Ax = qp.P_values(), qp.A_values()
-        if self._solver is None or self._structure is not st:
-            self._solver = osqp.OSQP()
-            P = st.P_pattern.copy()
-            P.data = Px
-            A = st.A_pattern.copy()
-            A.data = Ax
-            with silenced_stdout():
-                self._solver.setup(P, qp.g, A, qp.lower, qp.upper, **self.settings)
-            self._structure = st
-        else:
-            self._solver.update(q=qp.g, l=qp.lower, u=qp.upper, Px=Px, Ax=Ax)
-        if warm_x is not None:
-            self._solver.warm_start(x=warm_x, y=warm_y)
+        spent_iter, spent_time = 0, 0.0
+        self.last_hard = None
+        if self.hard_first and st.c > 0:
+            sol = self._solve_hard(qp, warm_x, warm_y)
+            if sol.phase == "hard":
+                return sol
+            spent_iter, spent_time = sol.iterations, sol.solve_time
+            if warm_x is None and sol.status == "optimal" and sol.z is not None:
+                warm_x = sol.z        # optimal but priced above rho: a good start for the full QP
+        sol = self._solve_soft(qp, warm_x, warm_y)
+        sol.iterations += spent_iter
+        sol.solve_time += spent_time
+        return sol
+
+    def _run(self, solver):
         t0 = time.perf_counter()
         with silenced_stdout():
-            res = self._solver.solve(raise_error=False)
-        wall = time.perf_counter() - t0
+            res = solver.solve(raise_error=False)
+        return res, time.perf_counter() - t0
+
+    def _solve_hard(self, qp: CondensedQP, warm_x, warm_y) -> QPSolution:
+        st = qp.structure
+        nu, nc = st.N * st.m, st.N * st.c
+        hs, Px, q, Ax, lo, hi = qp.hard_data()
+        solver = self._persistent("hard", hs, hs.P_pattern, Px, q, hs.A_pattern, Ax, lo, hi,
+                                  max_iter=min(self.hard_max_iter, self.settings["max_iter"]))
+        if warm_x is not None:
+            # soft-layout duals [inputs, upper rows, lower rows, s >= 0] -> one two-sided row each
+            y = None if warm_y is None else np.concatenate([warm_y[:nu], warm_y[nu:nu + nc] + warm_y[nu + nc:nu + 2 * nc]])
+            solver.warm_start(x=warm_x[:nu], y=y)
+        res, wall = self._run(solver)
+        info = res.info
+        status = _osqp_status(info.status_val)
+        self.last_hard = (status, int(info.iter))
+        v = np.asarray(res.x, dtype=float)
+        y = np.asarray(res.y, dtype=float)
+        rho = qp.g[nu:]
+        yc = y[nu:] if y.size == nu + nc else np.full(nc, np.inf)
+        ok = (status == "optimal" and np.all(np.isfinite(v)) and np.all(np.isfinite(yc))
+              and np.all(np.abs(yc) <= (1 - self.CERT_MARGIN) * rho))
+        z = np.concatenate([v, np.zeros(nc)]) if np.all(np.isfinite(v)) else None
+        if not ok:
+            return QPSolution(u=None, slack=None, status=status, raw_status=str(info.status), iterations=int(info.iter),
+                              solve_time=wall, objective=np.nan, z=z, phase="hard-rejected")
+        # the full QP's duals at this point: rows split by side, s >= 0 rows price rho - |y|
+        y_soft = np.concatenate([y[:nu], np.maximum(yc, 0.0), np.minimum(yc, 0.0), np.abs(yc) - rho])
+        u, s = unpack(qp, z)
+        return QPSolution(u=u, slack=s, status=status, raw_status=str(info.status), iterations=int(info.iter),
+                          solve_time=wall, objective=qp.objective(z), z=z, y=y_soft, phase="hard")
+
+    def _solve_soft(self, qp: CondensedQP, warm_x, warm_y) -> QPSolution:
+        st = qp.structure
+        solver = self._persistent("soft", st, st.P_pattern, qp.P_values(), qp.g, st.A_pattern, qp.A_values(),
+                                  qp.lower, qp.upper)
+        if warm_x is not None:
+            solver.warm_start(x=warm_x, y=warm_y)
+        res, wall = self._run(solver)
         info = res.info
         status = _osqp_status(info.status_val)
         z = np.asarray(res.x, dtype=float)
@@ -109,7 +200,8 @@ class OSQPBackend:
             status = "error" if status in ("optimal", "inaccurate") else status
         u, s = unpack(qp, z)
         return QPSolution(u=u, slack=s, status=status, raw_status=str(info.status), iterations=int(info.iter),
-                          solve_time=wall, objective=qp.objective(z), z=z, y=np.asarray(res.y, dtype=float))
+                          solve_time=wall, objective=qp.objective(z), z=z, y=np.asarray(res.y, dtype=float),
+                          phase="soft")
 
 
 def _osqp_status(val) -> str:

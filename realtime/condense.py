@@ -18,6 +18,7 @@ bank | kappa] builds everything with one matrix product per stage.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -51,8 +52,10 @@ class Condensed:
 
     def free_response(self, x0, W0, bank=0.0, kappa=None) -> tuple[np.ndarray, np.ndarray]:
         """(X, U) at v = 0."""
-        z = np.zeros(self.Su.shape[1])
-        return self.predict(x0, z, W0, bank, kappa), self.inputs(x0, z, W0, bank, kappa)
+        kappa = np.zeros(self.Sk.shape[1]) if kappa is None else kappa
+        X = self.Sx @ x0 + self.Sw @ W0 + self.Sd + self.Sf * bank + self.Sk @ kappa
+        U = self.Tx @ x0 + self.Tw @ W0 + self.Td + self.Tf * bank + self.Tk @ kappa
+        return X, U
 
 
 def condense(problem, K: np.ndarray | None = None) -> Condensed:
@@ -70,6 +73,30 @@ def condense(problem, K: np.ndarray | None = None) -> Condensed:
     return _condense_ltv(problem, K)
 
 
+@lru_cache(maxsize=32)
+def _toeplitz_index(N: int, r: int, c: int) -> np.ndarray:
+    """Flat gather index of a block lower-triangular Toeplitz matrix (N r, N c).
+
+    Gathering ``blocks.ravel()[index]`` with ``blocks`` (N + 1, r, c) = [0, T_0, ..., T_{N-1}]
+    puts T_{k-j} in block (k, j) for k >= j and zeros above the diagonal.
+    """
+    k, j = np.meshgrid(np.arange(N), np.arange(N), indexing="ij")
+    lag = np.where(k >= j, k - j + 1, 0)                     # (N, N) block ids into blocks
+    a = np.arange(r)[None, :, None, None]
+    b = np.arange(c)[None, None, None, :]
+    idx = (lag[:, None, :, None] * r + a) * c + b             # (N, r, N, c)
+    idx = idx.reshape(N * r, N * c)
+    idx.setflags(write=False)
+    return idx
+
+
+def _toeplitz(blocks: np.ndarray) -> np.ndarray:
+    """Block lower-triangular Toeplitz matrix with first block column ``blocks`` (N, r, c)."""
+    N, r, c = blocks.shape
+    padded = np.concatenate([np.zeros((1, r, c)), blocks])
+    return padded.ravel()[_toeplitz_index(N, r, c)]
+
+
 def _condense_lti(problem, K) -> Condensed:
     """Time-invariant stages: Toeplitz blocks from the powers of the closed-loop A."""
     N, n, m = problem.N, problem.n, problem.m
@@ -78,41 +105,36 @@ def _condense_lti(problem, K) -> Condensed:
     powers = np.empty((N + 1, n, n))
     powers[0] = np.eye(n)
     for i in range(1, N + 1):
-        powers[i] = Acl @ powers[i - 1]
+        np.matmul(Acl, powers[i - 1], out=powers[i])
     # x_{k+1} = Acl^{k+1} x0 + sum_{j<=k} Acl^{k-j} (B v_j + c_j)
-    PB = powers[:N] @ B                                   # (N, n, m): Acl^i B
-    k_idx, j_idx = np.tril_indices(N)
-    Su = np.zeros((N, n, N, m))
-    Su[k_idx, :, j_idx, :] = PB[k_idx - j_idx]
-    Su = Su.reshape(N * n, N * m)
-    Sx = powers[1:].reshape(N * n, n)
-    # affine columns: W0 (8), D, bank share the stage-invariant input; kappa is per stage
-    G = np.column_stack([problem.Ed[0], problem.Dd[0], problem.Cphi[0]])   # (n, 10)
-    PG = powers[:N] @ G                                   # (N, n, 10)
-    Saff = np.cumsum(PG, axis=0)                          # x_{k+1} part: sum_{i<=k} Acl^i G
-    Sk = np.zeros((N, n, N))
-    Sk[k_idx, :, j_idx] = (powers[:N] @ problem.Ckap[0])[k_idx - j_idx]
-    Sk = Sk.reshape(N * n, N)
-    Saff = Saff.reshape(N * n, -1)
     nw = problem.Ed.shape[2]
+    # one product for B, the affine inputs (W0, D, bank) and kappa's column
+    G = np.column_stack([B, problem.Ed[0], problem.Dd[0], problem.Cphi[0], problem.Ckap[0]])
+    PG = powers[:N] @ G                                   # (N, n, m + nw + 3)
+    PB = PG[:, :, :m]
+    Su = _toeplitz(PB)
+    Sx = powers[1:].reshape(N * n, n)
+    Saff = np.cumsum(PG[:, :, m:m + nw + 2], axis=0)      # x_{k+1} part: sum_{i<=k} Acl^i G
+    Sk = _toeplitz(PG[:, :, m + nw + 2:])
+    Saff = Saff.reshape(N * n, -1)
     if K is None:
         z = lambda *shape: np.zeros(shape)
         return Condensed(Sx=Sx, Su=Su, Sw=Saff[:, :nw], Sd=Saff[:, nw], Sf=Saff[:, nw + 1], Sk=Sk,
                          Tx=z(N * m, n), Tv=np.eye(N * m), Tw=z(N * m, nw), Td=z(N * m), Tf=z(N * m),
                          Tk=z(N * m, N))
     # u_j = -K x_j + v_j, x_0 = x0: row block j of T is -K times row block j-1 of S
-    KPB = K @ PB                                          # (N, m, m): K Acl^i B
-    Tv = np.zeros((N, m, N, m))
-    sub_k, sub_j = np.tril_indices(N, -1)
-    Tv[sub_k, :, sub_j, :] = -KPB[sub_k - sub_j - 1]
-    Tv = Tv.reshape(N * m, N * m) + np.eye(N * m)
+    KPG = K @ PG                                          # (N, m, .): K Acl^i [B | aff | kap]
+    tv_blocks = np.empty((N, m, m))
+    tv_blocks[0] = np.eye(m)
+    tv_blocks[1:] = -KPG[:-1, :, :m]
+    Tv = _toeplitz(tv_blocks)
     Tx = -(K @ powers[:N]).reshape(N * m, n)
     Kaff = np.zeros((N, m, Saff.shape[1]))
-    Kaff[1:] = -(K @ Saff.reshape(N, n, -1)[:-1])
+    Kaff[1:] = -np.cumsum(KPG[:-1, :, m:m + nw + 2], axis=0)
     Kaff = Kaff.reshape(N * m, -1)
-    Tk = np.zeros((N, m, N))
-    Tk[1:] = -(K @ Sk.reshape(N, n, N)[:-1])
-    Tk = Tk.reshape(N * m, N)
+    tk_blocks = np.zeros((N, m, 1))
+    tk_blocks[1:] = -KPG[:-1, :, m + nw + 2:]
+    Tk = _toeplitz(tk_blocks)
     return Condensed(Sx=Sx, Su=Su, Sw=Saff[:, :nw], Sd=Saff[:, nw], Sf=Saff[:, nw + 1], Sk=Sk,
                      Tx=Tx, Tv=Tv, Tw=Kaff[:, :nw], Td=Kaff[:, nw], Tf=Kaff[:, nw + 1], Tk=Tk)
 

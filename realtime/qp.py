@@ -108,6 +108,47 @@ def structure(N: int, m: int, c: int) -> Structure:
     return Structure(N, m, c, Pc, Ac, P_map, A_map)
 
 
+@dataclass(frozen=True)
+class HardStructure:
+    """Fixed sparsity of the hard-constrained QP (no slacks) for one (N, m, c).
+
+    Decisions v only; rows [Tv; Hbar Su] with the state constraints as one
+    two-sided row each.  ``P_map`` indexes ``Hvv.ravel()``, ``A_map`` indexes
+    ``[Tv.ravel(), HSu.ravel()]``, both in CSC order.
+    """
+
+    N: int
+    m: int
+    c: int
+    P_pattern: sp.csc_matrix
+    A_pattern: sp.csc_matrix
+    P_map: np.ndarray
+    A_map: np.ndarray
+
+
+@lru_cache(maxsize=32)
+def hard_structure(N: int, m: int, c: int) -> HardStructure:
+    """The fixed pattern of the slack-free QP (see :meth:`CondensedQP.hard_data`)."""
+    nu, nc = N * m, N * c
+    P_ids = np.where(np.triu(np.ones((nu, nu))) > 0, np.arange(nu * nu).reshape(nu, nu), -1)
+    tv_mask = np.kron(np.tril(np.ones((N, N))), np.ones((m, m))) > 0
+    h_mask = np.kron(np.tril(np.ones((N, N))), np.ones((c, m))) > 0
+    A_ids = np.vstack([np.where(tv_mask, np.arange(nu * nu).reshape(nu, nu), -1),
+                       np.where(h_mask, nu * nu + np.arange(nc * nu).reshape(nc, nu), -1)])
+
+    def pattern(ids):
+        rows, cols = np.nonzero(ids >= 0)
+        order = np.lexsort((rows, cols))
+        rows, cols = rows[order], cols[order]
+        M = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=ids.shape)
+        M.sort_indices()
+        return M, ids[rows, cols]
+
+    Pc, P_map = pattern(P_ids)
+    Ac, A_map = pattern(A_ids)
+    return HardStructure(N, m, c, Pc, Ac, P_map, A_map)
+
+
 @dataclass
 class CondensedQP:
     """Numeric data of one step's QP (its changing blocks) plus its fixed structure."""
@@ -133,6 +174,22 @@ class CondensedQP:
         """Constraint values in the structure's CSC order."""
         src = np.concatenate([self.Tv.ravel(), self.HSu.ravel(), (-1.0, 1.0)])
         return src[self.structure.A_map]
+
+    def hard_data(self) -> tuple:
+        """(structure, Px, q, Ax, l, u) of the same QP with the state constraints hard, no slacks.
+
+        Where its optimum is feasible and every state-constraint multiplier is
+        below that constraint's penalty rho, it is the optimum of this QP with
+        zero slack (the exact-penalty condition), at a third of the size.
+        """
+        st = self.structure
+        hs = hard_structure(st.N, st.m, st.c)
+        nu, nc = st.N * st.m, st.N * st.c
+        Px = self.Hvv.ravel()[hs.P_map]
+        Ax = np.concatenate([self.Tv.ravel(), self.HSu.ravel()])[hs.A_map]
+        lo = np.concatenate([self.lower[:nu], self.lower[nu + nc:nu + 2 * nc]])
+        hi = np.concatenate([self.upper[:nu], self.upper[nu:nu + nc]])
+        return hs, Px, self.g[:nu], Ax, lo, hi
 
     @property
     def H(self) -> np.ndarray:
@@ -186,6 +243,8 @@ class QPSolution:
     objective: float
     z: np.ndarray = field(repr=False, default=None)
     y: np.ndarray = field(repr=False, default=None)
+    #: ``hard`` (the slack-free QP certified optimal) or ``soft`` (the full QP), OSQP only
+    phase: str = ""
 
     @property
     def ok(self) -> bool:
@@ -208,25 +267,38 @@ def build_qp(problem, condensed: Condensed | None = None, K: np.ndarray | None =
     r = e - problem.x_ref.ravel()
     # Qbar Su and Qbar r block by block (Q on stages 1..N-1, P on N)
     Su3 = Su.reshape(N, n, nu)
-    QSu = problem.Q @ Su3
+    QSu = np.matmul(problem.Q, Su3)
     QSu[-1] = problem.P @ Su3[-1]
     r2 = r.reshape(N, n)
     Qr = r2 @ problem.Q.T
     Qr[-1] = problem.P @ r2[-1]
-    Rbar = np.kron(np.eye(N), problem.R)
-    Hvv = 2 * (Su.T @ QSu.reshape(N * n, nu) + Tv.T @ (Rbar @ Tv))
+    Rd = _diag_or_none(problem.R)
+    if Rd is not None:                                     # diagonal R: no block-diagonal product
+        RTv = np.tile(Rd, N)[:, None] * Tv
+        Rt = np.tile(Rd, N) * t
+    else:
+        Rbar = np.kron(np.eye(N), problem.R)
+        RTv, Rt = Rbar @ Tv, Rbar @ t
+    Hvv = Su.T @ QSu.reshape(N * n, nu)
+    Hvv += Tv.T @ RTv
+    Hvv *= 2
     g = np.empty(st.n_z)
-    Rt = Rbar @ t
     g[:nu] = 2 * (Su.T @ Qr.ravel() + Tv.T @ Rt)
     g[nu:] = np.tile(problem.rho, N)
     constant = float(r @ Qr.ravel() + t @ Rt)
-    HSu = (problem.H @ Su3).reshape(nc, nu)
+    HSu = np.matmul(problem.H, Su3).reshape(nc, nu)
     He = ((r2 + problem.x_ref) @ problem.H.T).ravel()
     inf = np.full(nc, INF)
     lo = np.concatenate([np.tile(problem.u_lb, N) - t, -inf, np.tile(problem.h_lb, N) - He, np.zeros(nc)])
     hi = np.concatenate([np.tile(problem.u_ub, N) - t, np.tile(problem.h_ub, N) - He, inf, inf])
     Hss = 2 * np.tile(problem.rho_quadratic, N) if problem.rho_quadratic is not None else np.zeros(nc)
     return CondensedQP(st, Hvv, Hss, g, Tv, HSu, lo, hi, constant, cd, e, t)
+
+
+def _diag_or_none(M: np.ndarray):
+    """The diagonal of M when M is diagonal, else None."""
+    d = np.diag(M)
+    return d if np.count_nonzero(M - np.diag(d)) == 0 else None
 
 
 def unpack(qp: CondensedQP, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
@@ -287,6 +288,33 @@ def _constraint_rows(p: VehicleParams, settings: MPCSettings, states: tuple, u: 
     return H, np.array(lo), np.array(hi), tuple(names)
 
 
+@lru_cache(maxsize=64)
+def _static(p: VehicleParams, settings: MPCSettings, states: tuple, u: float) -> dict:
+    """What a step's problem takes from the settings and the speed alone, built once (read-only)."""
+    decisions, G = decision_map(settings)
+    n, m = len(states), G.shape[1]
+    if len(settings.Q) != n:
+        raise SettingsError(f"Q has {len(settings.Q)} weights but the model has {n} states {states}")
+    if len(settings.R) != m:
+        raise SettingsError(f"R has {len(settings.R)} weights but there are {m} decisions {decisions}")
+    Q = np.diag(np.asarray(settings.Q, float))
+    R = np.diag(np.asarray(settings.R, float))
+    if isinstance(settings.P, str):
+        P = Q.copy() if settings.P == "Q" else None        # "dare" depends on the step's model
+    else:
+        P = np.diag(np.asarray(settings.P, float))
+    H, h_lb, h_ub, names = _constraint_rows(p, settings, states, u)
+    scale = np.maximum(np.maximum(np.abs(h_lb), np.abs(h_ub)), 1e-9)
+    out = {"decisions": decisions, "G": G, "Q": Q, "R": R, "P": P, "H": H, "h_lb": h_lb, "h_ub": h_ub,
+           "names": names, "rho": settings.slack_penalty / scale,
+           "rho_quadratic": (settings.slack_quadratic * settings.slack_penalty / scale**2
+                             if settings.slack_quadratic else None)}
+    for v in out.values():
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+    return out
+
+
 def _stage_model(p, settings, x_plant, W, tire, bank):
     op = operating_point(p, x_plant, W, tire, bank)
     lm = linear_model(p, op, actuators=settings.actuators, variant=settings.variant, path=settings.path_model)
@@ -334,12 +362,8 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     op0, d0 = _stage_model(p, settings, plant_x, W0, tire, bank)
     states = d0.states
     n = len(states)
-    decisions, G = decision_map(settings)
-    m = G.shape[1]
-    if len(settings.Q) != n:
-        raise SettingsError(f"Q has {len(settings.Q)} weights but the model has {n} states {states}")
-    if len(settings.R) != m:
-        raise SettingsError(f"R has {len(settings.R)} weights but there are {m} decisions {decisions}")
+    st = _static(p, settings, states, u)
+    decisions, G, m = st["decisions"], st["G"], st["G"].shape[1]
     x0 = model_state(p, plant_x, d0.model, y_ref=y_ref, psi_ref=psi_ref)
     stages = [d0] * N
     mode = settings.linearization
@@ -368,14 +392,9 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     x_ref = np.broadcast_to(x_ref, (N, n)).copy() if x_ref.ndim == 1 else x_ref
     if x_ref.shape != (N, n) or not np.all(np.isfinite(x_ref)):
         raise ValueError(f"x_ref must be finite with shape ({n},) or ({N}, {n}), got {x_ref.shape}")
-    Q = np.diag(np.asarray(settings.Q, float))
-    R = np.diag(np.asarray(settings.R, float))
-    if isinstance(settings.P, str) and settings.P == "Q":
-        P = Q.copy()
-    elif isinstance(settings.P, str):
+    Q, R, P = st["Q"], st["R"], st["P"]
+    if P is None:
         P = solve_discrete_are(d0.Ad, d0.Bd @ G, Q, R)
-    else:
-        P = np.diag(np.asarray(settings.P, float))
     # input bounds on increments (paper eq. input constraints, MODEL_NOTES 4)
     lo, hi = np.empty(m), np.empty(m)
     Fz, Fy = op0.tires.F_z, op0.tires.F_y
@@ -394,15 +413,12 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             lo[i], hi[i] = -p.delta_max - d0s, p.delta_max - d0s
         if lo[i] > hi[i]:
             raise SettingsError(f"input bounds of {name} are empty: [{lo[i]:.6g}, {hi[i]:.6g}] about W0")
-    H, h_lb, h_ub, cnames = _constraint_rows(p, settings, states, u)
-    scale = np.maximum(np.maximum(np.abs(h_lb), np.abs(h_ub)), 1e-9)
     kappa = np.broadcast_to(np.asarray(kappa, float), (N,)).copy()
     return MPCProblem(
-        states=states, decisions=decisions, constraint_names=cnames, N=N, dt=settings.dt,
+        states=states, decisions=decisions, constraint_names=st["names"], N=N, dt=settings.dt,
         A=A, B=B, Ed=Ed, Dd=Dd, Cphi=Cphi, Ckap=Ckap, x0=x0, x_ref=x_ref, Q=Q, R=R, P=P,
-        u_lb=lo, u_ub=hi, H=H, h_lb=h_lb, h_ub=h_ub, rho=settings.slack_penalty / scale, G=G, W0=W0,
-        bank=float(bank), kappa=kappa,
-        rho_quadratic=settings.slack_quadratic * settings.slack_penalty / scale**2 if settings.slack_quadratic else None,
+        u_lb=lo, u_ub=hi, H=st["H"], h_lb=st["h_lb"], h_ub=st["h_ub"], rho=st["rho"], G=G, W0=W0,
+        bank=float(bank), kappa=kappa, rho_quadratic=st["rho_quadratic"],
         info={"linearization": mode, "speed": u, "tires": op0.tires,
               "time_invariant": all(d is d0 for d in stages)},
     )

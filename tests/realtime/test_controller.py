@@ -84,8 +84,7 @@ def test_iteration_budget_falls_back_to_shifted_plan(capfd):
     mpc = RealtimeMPC(p, s)
     first = mpc.step(x, np.zeros(8), np.zeros(6))
     assert first.status == "optimal"
-    mpc.backend.settings["max_iter"] = 1
-    mpc.backend._solver.update_settings(max_iter=1)
+    mpc.backend.update_settings(max_iter=1)
     second = mpc.step(x, first.command, np.zeros(6))
     assert second.status == "max_iter" and "fallback" in second.flags
     # the fallback applies the previous plan's second move
@@ -116,3 +115,45 @@ def test_bad_settings_are_refused():
         build_problem(p, paper_settings(p, path_model=True, Q=(1, 1, 1, 1, 1)), x, np.zeros(8), np.zeros(6))
     with pytest.raises(ValueError, match="not finite"):
         build_problem(p, s, x * np.nan, np.zeros(8), np.zeros(5))
+
+
+def _active_yaw_problem(**changes):
+    # 0.18 rad/s against a 0.196 bound: the plan rides the yaw-rate constraint
+    p, s, x = _dallara_case(r0=0.18, **changes)
+    return build_problem(p, s, x, np.zeros(8), np.array([-3.0, 0, 0, 0, 0, 0]))
+
+
+def test_hard_first_point_is_the_full_qps_optimum():
+    from realtime.backends import OSQPBackend
+    from realtime.qp import build_qp, stabilizing_gain
+    prob = _active_yaw_problem()
+    qp = build_qp(prob, K=stabilizing_gain(prob))
+    hard = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9).solve(qp)
+    full = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_first=False).solve(qp)
+    oracle = solve_problem(prob, "casadi-qpoases", tol=1e-10)      # active set, another solver
+    assert hard.phase == "hard" and full.phase == "soft"
+    # a state constraint is active (non-zero multiplier) yet below its price: no slack pays
+    nu, nc = qp.structure.N * qp.structure.m, qp.structure.N * qp.structure.c
+    y_rows = hard.y[nu:nu + nc] + hard.y[nu + nc:nu + 2 * nc]
+    rho = np.tile(prob.rho, prob.N)
+    assert np.abs(y_rows).max() > 1.0 and np.all(np.abs(y_rows) < rho)
+    span = prob.u_ub - prob.u_lb
+    for sol in (hard, full):
+        assert np.max(np.abs(sol.u - oracle.u) / span) < 1e-6
+        assert sol.objective == pytest.approx(oracle.objective, rel=1e-8)
+    assert hard.slack.max() == 0.0
+
+
+def test_hard_point_is_refused_when_violating_pays():
+    from realtime.backends import OSQPBackend
+    from realtime.qp import build_qp, stabilizing_gain
+    # feasible, but at this price violating the yaw bound beats tracking less
+    prob = _active_yaw_problem(slack_penalty=1e-2, slack_quadratic=0.0)
+    qp = build_qp(prob, K=stabilizing_gain(prob))
+    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9)
+    sol = backend.solve(qp)
+    assert backend.last_hard[0] == "optimal" and sol.phase == "soft" and sol.status == "optimal"
+    oracle = solve_problem(prob, "casadi-qpoases", tol=1e-10)
+    assert oracle.slack.max() > 1e-4                           # the optimum does violate
+    assert np.allclose(sol.slack, oracle.slack, atol=1e-6)
+    assert sol.objective == pytest.approx(oracle.objective, rel=1e-7)
