@@ -34,21 +34,39 @@ def _libc_flush() -> None:
 _LIBC = None
 
 
+_FDS = None
+
+
 @contextmanager
 def silenced_stdout():
-    """Send C-level stdout to /dev/null (OSQP prints a polishing note even with verbose off)."""
+    """Send C-level stdout to /dev/null (OSQP prints a polishing note even with verbose off).
+
+    The saved stdout and /dev/null descriptors are opened once: a control step
+    pays two fflush and two dup2 calls, not six system calls more.
+    """
+    global _FDS
     sys.stdout.flush()
     _libc_flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
+    if _FDS is None or _fd_stale(_FDS):
+        if _FDS is not None:
+            for fd in _FDS[:2]:
+                os.close(fd)
+        _FDS = (os.dup(1), os.open(os.devnull, os.O_WRONLY), os.fstat(1).st_ino)
+    saved, devnull, _ = _FDS
+    os.dup2(devnull, 1)
     try:
-        os.dup2(devnull, 1)
         yield
     finally:
         _libc_flush()  # C stdio buffers hold what was printed; empty them into /dev/null
         os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
+
+
+def _fd_stale(fds) -> bool:
+    """True when fd 1 is no longer what was saved (pytest's capture swaps it, for one)."""
+    try:
+        return os.fstat(1).st_ino != fds[2] or os.fstat(fds[0]).st_ino != fds[2]
+    except OSError:
+        return True
 
 
 class OSQPBackend:

@@ -309,21 +309,28 @@ def unpack(qp: CondensedQP, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u.reshape(st.N, st.m), np.maximum(z[nu:], 0.0).reshape(st.N, st.c)
 
 
+@lru_cache(maxsize=32)
+def _shift_index(N: int, m: int, c: int) -> np.ndarray:
+    """Gather index moving each row block [inputs, upper, lower, s >= 0] one stage ahead."""
+    out, start = [], 0
+    for w in (m, c, c, c):
+        stage = np.minimum(np.arange(N) + 1, N - 1)          # stage k takes k+1, the last repeats
+        out.append(start + (stage[:, None] * w + np.arange(w)).ravel())
+        start += N * w
+    idx = np.concatenate(out)
+    idx.setflags(write=False)
+    return idx
+
+
 def shift_duals(st: Structure, y: np.ndarray) -> np.ndarray:
     """Row multipliers moved one stage ahead (last stage repeated), block by block."""
-    blocks = [(st.N, st.m)] + [(st.N, st.c)] * 3
-    out, i = [], 0
-    for N, w in blocks:
-        b = y[i:i + N * w].reshape(N, w)
-        out.append(np.vstack([b[1:], b[-1:]]).ravel())
-        i += N * w
-    return np.concatenate(out)
+    return y[_shift_index(st.N, st.m, st.c)]
 
 
 def to_decisions(qp: CondensedQP, u: np.ndarray) -> np.ndarray:
     """v with Tv v + t = u (inverts the pre-stabilized input map; lower triangular)."""
     from scipy.linalg import solve_triangular
-    return solve_triangular(qp.condensed.Tv, np.ravel(u) - qp.free_u, lower=True)
+    return solve_triangular(qp.condensed.Tv, np.ravel(u) - qp.free_u, lower=True, check_finite=False)
 
 
 def stabilizing_gain(problem) -> np.ndarray:

@@ -204,8 +204,8 @@ class MPCProblem:
         """
         X = (self.simulate(u) if X is None else X)[1:]
         E = X - self.x_ref
-        J = sum(e @ self.Q @ e for e in E[:-1]) + E[-1] @ self.P @ E[-1]
-        J += sum(v @ self.R @ v for v in u)
+        J = np.einsum("ki,ij,kj->", E[:-1], self.Q, E[:-1]) + E[-1] @ self.P @ E[-1]
+        J += np.einsum("ki,ij,kj->", u, self.R, u)
         v = self.violation(X)
         J += np.sum(v * self.rho)
         if self.rho_quadratic is not None:

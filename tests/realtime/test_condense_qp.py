@@ -103,3 +103,12 @@ def test_qp_objective_equals_problem_cost_and_decision_map_inverts():
     # the QP's rows hold z exactly where the physics says: violated rows need their slack
     rows = qp.A @ z
     assert np.all(rows >= qp.lower - 1e-9) and np.all(rows <= qp.upper + 1e-9)
+
+
+def test_shift_duals_moves_each_block_one_stage_ahead():
+    from realtime.qp import shift_duals, structure
+    st = structure(3, 2, 1)                       # blocks: inputs (3x2), then three (3x1)
+    y = np.arange(st.n_rows, dtype=float)
+    out = shift_duals(st, y)
+    # inputs: stages [1, 2, 2] of [[0,1],[2,3],[4,5]]; then each (3x1) block [b1, b2, b2]
+    assert out.tolist() == [2, 3, 4, 5, 4, 5, 7, 8, 8, 10, 11, 11, 13, 14, 14]
