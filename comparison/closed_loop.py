@@ -22,7 +22,7 @@ from vehicle.geometry import ACTUATORS, WHEELS
 
 from .controllers import make_controller
 
-LATERAL = ("y", "psi", "v_y", "r", "phi", "phi_dot")
+BODY = ("v_y", "r", "phi", "phi_dot")
 
 
 @dataclass(frozen=True)
@@ -66,7 +66,20 @@ class ReferenceGenerator:
                 self._trims[key] = None
         return self._trims[key]
 
+    #: curvature step [1/m] of the trim table on lines whose curvature varies continuously
+    KAPPA_STEP = 1e-5
+
     def _trim_ref(self, kappa: float, bank: float) -> tuple[np.ndarray, float]:
+        if getattr(self.sc.reference.get("track"), "continuous", False):
+            # a smooth line has a new curvature at every stage of every step: interpolate
+            # between trims on a grid (each solved once) instead of solving ~N trims a step
+            i = math.floor(kappa / self.KAPPA_STEP)
+            w = kappa / self.KAPPA_STEP - i
+            (xa, aa), (xb, ab) = (self._trim_exact(j * self.KAPPA_STEP, bank) for j in (i, i + 1))
+            return (1 - w) * xa + w * xb, (1 - w) * aa + w * ab
+        return self._trim_exact(kappa, bank)
+
+    def _trim_exact(self, kappa: float, bank: float) -> tuple[np.ndarray, float]:
         from vehicle.models.vhs import ROLL_SIGN
         from vehicle.trim import trim_reference
         t = self.trim(kappa, bank)
@@ -83,7 +96,7 @@ class ReferenceGenerator:
             x_ref = np.array([0.0, r_d, 0.0, 0.0, *(4 * [u / p.R_w])])
             return {"x_ref": x_ref, "r_d": r_d, "y_ref": 0.0, "psi_ref": 0.0, "e_y": np.nan, "target": None,
                     "bank": sc.bank, "kappa": 0.0, "trim_alpha": 0.0}
-        if ref["kind"] == "oval":
+        if "track" in ref:          # the oval, or the smooth line through checkpoints
             track, N, dt = ref["track"], sc.settings.N, sc.dt
             s, e_y, e_psi = track.project(state["x"], state["y"], state["psi"], self.s)
             self.s = s
@@ -92,8 +105,13 @@ class ReferenceGenerator:
             bank = track.bank(s)
             refs = [self._trim_ref(kap, track.bank(sk)) for kap, sk in zip(kappa, stages)]
             x_ref = np.array([r[0] for r in refs])
+            target = None
+            if ref["kind"] == "checkpoints":
+                while self.k_cp < len(ref["checkpoints"]) and state["x"] >= ref["checkpoints"][self.k_cp][0]:
+                    self.k_cp += 1
+                target = ref["checkpoints"][self.k_cp] if self.k_cp < len(ref["checkpoints"]) else None
             return {"x_ref": x_ref, "r_d": u * track.curvature(s), "y_ref": state["y"] - e_y,
-                    "psi_ref": state["psi"] - e_psi, "e_y": e_y, "target": None, "bank": bank,
+                    "psi_ref": state["psi"] - e_psi, "e_y": e_y, "target": target, "bank": bank,
                     "kappa": kappa, "s": s, "trim_alpha": self._trim_ref(track.curvature(s), bank)[1]}
         cps = ref["checkpoints"]
         while self.k_cp < len(cps) and state["x"] >= cps[self.k_cp][0]:
@@ -123,21 +141,24 @@ class ReferenceGenerator:
 
 
 def _start_trim(scenario):
-    """The oval's start is in the trim of its front straight (the car is already running a lap)."""
-    if scenario.reference["kind"] != "oval":
+    """The VHS car starts in the steady state of its line's start (already running a lap on the
+    oval, already crabbing across the bank in the overtake), unless ``initial.trim = false``."""
+    if scenario.vehicle.model != "vhs" or not scenario.start_trim:
         return None
-    track = scenario.reference["track"]
+    track = scenario.reference.get("track")
+    bank, kappa = (track.bank(0.0), track.curvature(0.0)) if track is not None else (scenario.bank, 0.0)
+    if bank == 0.0 and kappa == 0.0:
+        return None
     from vehicle.trim import trim
     try:
-        return trim(scenario.vehicle, V.make_tire(scenario.vehicle), scenario.speed, track.bank(0.0),
-                    track.curvature(0.0))
+        return trim(scenario.vehicle, V.make_tire(scenario.vehicle), scenario.speed, bank, kappa)
     except ValueError:
         return None
 
 
 def initial_state(scenario, plant) -> np.ndarray:
     """Plant state at t = 0: origin, heading 0, scenario speed (EV wheels at the given speed);
-    on the oval, the front straight's trim (side-slip, crab angle, roll)."""
+    for the VHS car the trim of its line's start (side-slip, crab angle, roll), see ``_start_trim``."""
     vals = {"u": scenario.speed}
     if scenario.omega is not None:
         vals.update({f"omega_{w}": scenario.omega for w in WHEELS if f"omega_{w}" in plant.states})
@@ -148,7 +169,7 @@ def initial_state(scenario, plant) -> np.ndarray:
 
 
 def initial_actuation(scenario) -> np.ndarray:
-    """W0 at t = 0 from the scenario's initial torques (and the trim steer on the oval)."""
+    """W0 at t = 0 from the scenario's initial torques (and the VHS start trim's steer)."""
     W = np.zeros(8)
     W[0::2] = scenario.torque
     t = _start_trim(scenario)
@@ -192,16 +213,20 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
     refgen = ReferenceGenerator(sc)
     rng = np.random.default_rng(seed)
     steps = steps or sc.steps
-    rows = []
+    rows, final = [], None
     p = sc.vehicle
     r_max = yaw_rate_bound(p, sc.speed)
     for k in range(steps):
         state = dict(zip(names, x))
         ref = refgen(state)
         seen = x.copy()
-        if sc.state_error:
-            for s in LATERAL:
-                seen[names.index(s)] *= 1.0 - sc.state_error
+        if sc.state_error:     # the model's states 5 % low: path errors and body states alike
+            keep = 1.0 - sc.state_error
+            for s in BODY:
+                seen[names.index(s)] *= keep
+            # model_state reads e_y = y - y_ref and e_psi = psi - psi_ref
+            for s, r in (("y", "y_ref"), ("psi", "psi_ref")):
+                seen[names.index(s)] = ref[r] + keep * (x[names.index(s)] - ref[r])
         if noise:
             for s, sd in noise.items():
                 seen[names.index(s)] += sd * rng.normal()
@@ -229,13 +254,15 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                     "cost": out.cost})
         rows.append(row)
         x = plant.step(x, W, sc.dt)
+        if k == steps - 1:   # where the last command leaves the car (checkpoints are passed here)
+            final = {"t": steps * sc.dt, **dict(zip(names, map(float, x)))}
         if progress:
             progress(k + 1, steps, f"{sc.name} {getattr(ctrl, 'name', controller)}")
     df = pd.DataFrame(rows).set_index("t")
     import casadi
     import osqp
     import pyomo
-    df.attrs.update({"scenario": sc.name, "controller": getattr(ctrl, "name", str(controller)),
+    df.attrs.update({"final_state": final, "scenario": sc.name, "controller": getattr(ctrl, "name", str(controller)),
                      "vehicle": p.name, "plant_vehicle": pp.name, "plant_tire": sc.plant_tire,
                      "versions": {"python": platform.python_version(), "numpy": np.__version__,
                                   "osqp": osqp.__version__, "casadi": casadi.__version__,

@@ -11,8 +11,10 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     """Tracking, stability and constraint figures of one closed-loop run.
 
     Keys: ``rms_e_y``, ``max_abs_e_y`` [m] (checkpoint and oval scenarios),
-    ``road_demand_alpha`` and ``controller_added_alpha`` [rad] (the trim's
-    slip on a bank or in a turn, and the largest slip beyond it),
+    ``road_demand_alpha`` and ``controller_added_alpha`` [rad] (the largest
+    slip the trim of the line and road demands, on a bank or in a turn, and the
+    largest slip beyond it), ``straight_line_alpha`` [rad] (on a bank: the slip
+    of merely holding a straight line across it),
     ``rms_yaw_error``, ``max_abs_yaw_error`` [rad/s] (r - r_d), ``max_abs_alpha``
     [rad], ``max_abs_RI`` [-], ``violations_<c>`` (steps beyond the bound) and
     ``worst_<c>`` (largest excess, physical units) for rear slip, yaw rate and
@@ -26,10 +28,13 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
         out["rms_e_y"] = float(np.sqrt(np.nanmean(e**2)))
         out["max_abs_e_y"] = float(np.nanmax(np.abs(e)))
     if scenario.reference["kind"] == "checkpoints":
+        x, y = df.x.to_numpy(), df.y.to_numpy()
+        end = df.attrs.get("final_state")     # the state the last command leads to
+        if end:
+            x, y = np.append(x, end["x"]), np.append(y, end["y"])
         for i, (cx, cy) in enumerate(scenario.reference["checkpoints"]):
-            x = df.x.to_numpy()
             if x[-1] >= cx:
-                out[f"checkpoint_error_{i + 1}"] = float(np.interp(cx, x, df.y.to_numpy()) - cy)
+                out[f"checkpoint_error_{i + 1}"] = float(np.interp(cx, x, y) - cy)
     yaw = (df.r - df.r_d).to_numpy()
     out["rms_yaw_error"] = float(np.sqrt(np.mean(yaw**2)))
     out["max_abs_yaw_error"] = float(np.max(np.abs(yaw)))
@@ -40,6 +45,8 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
         trim_a = df.trim_alpha.to_numpy(dtype=float)
         out["road_demand_alpha"] = float(np.nanmax(trim_a))
         out["controller_added_alpha"] = float(np.nanmax(alpha.max(axis=1) - trim_a))
+    if scenario.bank and scenario.vehicle.model == "vhs":
+        out["straight_line_alpha"] = straight_line_alpha(scenario)
     out["max_abs_RI"] = float(df.RI.abs().max())
     for name, col in (("rear_slip", "margin_rear_slip"), ("yaw_rate", "margin_yaw_rate"), ("RI", "margin_RI")):
         excess = -df[col].to_numpy()
@@ -50,6 +57,17 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     out["final_r"] = float(df.r.iloc[-1])
     out["not_optimal"] = int((df.status != "optimal").sum())
     return out
+
+
+def straight_line_alpha(scenario) -> float:
+    """Largest tire slip [rad] of the plant holding a straight line across the scenario's bank."""
+    import vehicle as V
+    from vehicle.trim import trim
+    p = scenario.vehicle
+    try:
+        return float(trim(p, V.make_tire(p), scenario.speed, scenario.bank, 0.0).max_abs_alpha)
+    except ValueError:
+        return float("nan")
 
 
 def closed_loop_cost(df: pd.DataFrame, scenario) -> float:

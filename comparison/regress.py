@@ -31,6 +31,7 @@ from .tables import format_frame
 SUITE = {
     "dallara_overtake_nominal": 140,
     "dallara_overtake_state_error5": 140,
+    "dallara_overtake_bank23": 140,
     "ev_torque_vectoring": 80,
 }
 

@@ -6,17 +6,25 @@ A scenario file in ``data/scenarios`` has top-level ``name``, ``description``,
 ``vehicle`` (shipped name or path) and tables:
 
 * ``[run]``: ``speed`` [m/s], ``steps``, ``bank`` [rad], ``mu_scale`` [-],
-  ``state_error`` [-] (the controller sees (1 - e) x: the paper's 5 % case),
+  ``state_error`` [-] (the controller's model states are (1 - e) times the
+  true ones: path errors, side-slip, yaw and roll; the paper's 5 % case),
   ``plant_tire`` (dugoff | dugoff_small_angle | pacejka | linear), ``hold_speed``
   (true: an ideal speed controller holds u, the paper's assumption);
 * ``[controller]``: any :class:`vehicle.problem.MPCSettings` field (the rest
   are the paper's, :func:`vehicle.problem.paper_settings`);
 * ``[reference]``: ``kind = "checkpoints"`` with ``checkpoints = [[x, y], ...]``
-  [m] (Dallara overtake), ``kind = "oval"`` with optional ``radius``,
+  [m] (Dallara overtake) and optional ``path``: ``"smooth"`` (default with
+  the path-tracking model: the C2 line through the checkpoints of
+  :class:`vehicle.track.CheckpointPath`, previewed like a track), ``"lines"``
+  (straight segments between checkpoints, no preview) or ``"paper"`` (the
+  5-state model's only option: steer at the next checkpoint), ``kind = "oval"`` with optional ``radius``,
   ``straight`` [m], ``bank_turn``, ``bank_front``, ``bank_back`` [rad]
   (:class:`vehicle.track.Oval`; lap tracking of its centre line), or
   ``kind = "yaw_rate"`` with ``delta_d`` [rad] (the EV's driver request);
-* ``[initial]``: ``torque`` (4 values) [N m], ``omega`` [rad/s] (EV wheel speeds);
+* ``[initial]``: ``torque`` (4 values) [N m], ``omega`` [rad/s] (EV wheel speeds),
+  ``trim`` (VHS; default true: the car starts in the steady state of its line's
+  start, its crab, side-slip and roll on a bank or in a turn; false starts it
+  straight with every lateral state zero);
 * ``[vehicle_changes]``: numeric vehicle fields that differ in this scenario
   (controller and plant alike), e.g. ``alpha_max``.
 
@@ -63,7 +71,8 @@ class Scenario:
     mu_scale : float
         Friction scale of the plant's road [-].
     state_error : float
-        The controller sees (1 - state_error) times the plant's lateral, yaw and roll states.
+        The controller's model states are (1 - state_error) times the true ones: the path
+        errors e_y, e_psi (or y to the checkpoint) and v_y, r, phi, phi_dot.
     plant_tire : str
         Plant tire law.
     hold_speed : bool
@@ -73,6 +82,8 @@ class Scenario:
         ``kind`` and its data (see the module card).
     torque, omega : tuple, float
         Initial wheel torques [N m] and EV wheel speeds [rad/s].
+    start_trim : bool
+        VHS: start in the steady state of the line's start (crab on a bank).
     path : str
         Source file.
     """
@@ -91,6 +102,7 @@ class Scenario:
     reference: dict = field(default_factory=dict)
     torque: tuple = (0.0, 0.0, 0.0, 0.0)
     omega: float | None = None
+    start_trim: bool = True
     path: str = ""
 
     @property
@@ -202,6 +214,15 @@ def parse_scenario(raw: dict, path) -> Scenario:
         ref["checkpoints"] = tuple((float(a), float(b)) for a, b in cps)
         if vehicle.model != "vhs":
             raise ScenarioFileError(path, "reference.kind", "checkpoints need a VHS vehicle")
+        styles = ("smooth", "lines") if settings.path_model else ("paper",)
+        style = ref.get("path", styles[0])
+        if style not in styles:
+            model = "path-tracking model" if settings.path_model else "5-state model (path_model = false)"
+            raise ScenarioFileError(path, "reference.path", f"with the {model} must be one of {styles}, got {style!r}")
+        ref["path"] = style
+        if style == "smooth":
+            from .track import CheckpointPath
+            ref["track"] = CheckpointPath(ref["checkpoints"], bank=vals.get("bank", 0.0))
     elif kind == "oval":
         if vehicle.model != "vhs":
             raise ScenarioFileError(path, "reference.kind", "the oval needs a VHS vehicle")
@@ -222,12 +243,12 @@ def parse_scenario(raw: dict, path) -> Scenario:
         ref["delta_d"] = float(ref["delta_d"])
     else:
         raise ScenarioFileError(path, "reference.kind", f"must be 'checkpoints', 'oval' or 'yaw_rate', got {kind!r}")
-    extra = set(ref) - {"kind", "checkpoints", "delta_d", "track", "radius", "straight", "bank_turn",
+    extra = set(ref) - {"kind", "checkpoints", "path", "delta_d", "track", "radius", "straight", "bank_turn",
                         "bank_front", "bank_back"}
     if extra:
         raise ScenarioFileError(path, f"reference.{sorted(extra)[0]}", "unknown key")
     init = dict(raw.get("initial", {}))
-    torque, omega = (0.0, 0.0, 0.0, 0.0), None
+    torque, omega, start_trim = (0.0, 0.0, 0.0, 0.0), None, True
     for key, value in init.items():
         if key == "torque":
             if not (isinstance(value, list) and len(value) == 4 and all(isinstance(v, (int, float)) for v in value)):
@@ -237,10 +258,16 @@ def parse_scenario(raw: dict, path) -> Scenario:
             omega = _typed(path, "initial.omega", value, float)
             if omega <= 0:
                 raise ScenarioFileError(path, "initial.omega", "must be > 0 rad/s")
+        elif key == "trim":
+            if not isinstance(value, bool):
+                raise ScenarioFileError(path, "initial.trim", f"must be true or false, got {value!r}")
+            if vehicle.model != "vhs":
+                raise ScenarioFileError(path, "initial.trim", "only the VHS car starts in a trim")
+            start_trim = value
         else:
-            raise ScenarioFileError(path, f"initial.{key}", "unknown key; expected torque, omega")
+            raise ScenarioFileError(path, f"initial.{key}", "unknown key; expected torque, omega, trim")
     return Scenario(name=str(raw["name"]), description=str(raw.get("description", "")), vehicle=vehicle,
-                    settings=settings, reference=ref, torque=torque, omega=omega, path=str(path), **vals)
+                    settings=settings, reference=ref, torque=torque, omega=omega, start_trim=start_trim, path=str(path), **vals)
 
 
 def shipped_scenarios() -> list[str]:

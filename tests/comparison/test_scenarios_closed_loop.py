@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import vehicle as V
 from comparison.cli import main
 from comparison.closed_loop import LineRef, run_closed_loop
 from vehicle.scenarios import ScenarioFileError, load_scenario, shipped_scenarios
@@ -34,6 +35,9 @@ def test_shipped_scenarios_load_with_the_papers_numbers():
     (r'^kind = "checkpoints"', 'kind = "waypoints"', "reference.kind"),
     (r"^Q = .*$", "Q = [1.0, 2.0]", "controller.Q"),
     (r"^R = .*$", "R = [1.0, 2.0]", "controller.R"),
+    (r'^path = "smooth"', 'path = "spline"', "reference.path"),
+    (r'^path = "smooth"', 'path = "paper"', "reference.path"),   # the 5-state model's option
+    (r"^steps = 140", "steps = 140\n[initial]\ntrim = 1", "initial.trim"),
 ])
 def test_bad_scenario_fields_name_file_key_reason(tmp_path, pattern, replacement, key):
     text = (DATA / "dallara_overtake_nominal.toml").read_text()
@@ -66,6 +70,61 @@ def test_closed_loop_is_deterministic_and_complete():
     assert a.index[1] == pytest.approx(0.05) and (a.status == "optimal").all()
     # the car heads for the first checkpoint (y -> -3)
     assert a.y.iloc[-1] < -0.3
+
+
+def test_state_error_scales_the_model_states_not_the_position():
+    # the controller's model states (e_y, e_psi, v_y, r, phi, phi_dot) are 95 % of the truth
+    from vehicle.models import model_state
+    sc = load_scenario("dallara_overtake_state_error5")
+    seen = []
+
+    class Spy:
+        name = "spy"
+
+        def __init__(self):
+            from comparison.controllers import make_controller
+            self.inner = make_controller("realtime", sc)
+
+        def step(self, x, W, x_ref, **ref):
+            seen.append((x.copy(), ref["y_ref"], ref["psi_ref"]))
+            return self.inner.step(x, W, x_ref, **ref)
+
+    df = run_closed_loop(sc, Spy(), steps=40)
+    x_seen, y_ref, psi_ref = seen[-1]
+    true = df.iloc[-1]
+    lin = V.linear_model(sc.vehicle, V.operating_point(sc.vehicle, x_seen, np.zeros(8), V.make_tire(sc.vehicle)),
+                         actuators=sc.settings.actuators, path=True)
+    got = model_state(sc.vehicle, x_seen, lin, y_ref=y_ref, psi_ref=psi_ref)
+    states = dict(zip(lin.states, got))
+    assert states["e_y"] == pytest.approx(0.95 * true.e_y, rel=1e-9)
+    assert states["v_y"] == pytest.approx(0.95 * true.v_y, rel=1e-12)
+    assert states["r"] == pytest.approx(0.95 * true.r, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["dallara_overtake_nominal", "dallara_overtake_state_error5",
+                                  "dallara_overtake_bank23"])
+def test_dallara_overtakes_meet_the_checkpoints(name):
+    from comparison.metrics import trajectory_metrics
+    sc = load_scenario(name)
+    m = trajectory_metrics(run_closed_loop(sc, "realtime"), sc)
+    # within 0.1 m of each checkpoint's y when passing its x (the second one at the 140th step's end)
+    assert abs(m["checkpoint_error_1"]) < 0.1 and abs(m["checkpoint_error_2"]) < 0.1
+    if sc.bank == 0:
+        assert m["max_abs_alpha"] <= 0.1 + 1e-12             # every tire, on the nonlinear plant
+    assert m["violations_rear_slip"] == 0 and m["not_optimal"] == 0
+
+
+def test_lines_reference_keeps_the_straight_segments(tmp_path):
+    text = (DATA / "dallara_overtake_nominal.toml").read_text().replace('path = "smooth"', 'path = "lines"')
+    path = tmp_path / "lines.toml"
+    path.write_text(text)
+    sc = load_scenario(path)
+    assert sc.reference["path"] == "lines" and "track" not in sc.reference
+    df = run_closed_loop(sc, "realtime", steps=10)
+    # e_y is measured from the straight line (0, 0) -> (150, -3)
+    line = LineRef(0.0, 0.0, np.arctan2(-3.0, 150.0))
+    row = df.iloc[-1]
+    assert row.e_y == pytest.approx(line.errors(row.x, row.y, row.psi)[0], abs=1e-12)
 
 
 def test_state_error_and_noise_change_what_the_controller_sees():
@@ -112,7 +171,12 @@ def test_bank_scenario_reports_road_demand_beside_controller_slip():
     sc = load_scenario("dallara_overtake_bank23")
     assert sc.vehicle.alpha_max == 0.2                    # vehicle_changes applied
     m = trajectory_metrics(run_closed_loop(sc, "realtime", steps=30), sc)
-    assert 0.1 < m["road_demand_alpha"] < 0.11 and m["controller_added_alpha"] >= 0
+    # oracle: the rear axle carries m g sin(bank) l_f / l across the bank, linear tires
+    p = sc.vehicle
+    closed_form = p.m * 9.81 * np.sin(sc.bank) * p.l_f / (p.l_f + p.l_r) / (2 * p.C_alpha)
+    assert m["straight_line_alpha"] == pytest.approx(closed_form, rel=0.02)
+    # the overtake's curved line across the bank demands more than the straight line
+    assert m["road_demand_alpha"] > m["straight_line_alpha"] and m["controller_added_alpha"] >= 0
 
 
 def test_speed_is_a_plant_state_unless_held(tmp_path):

@@ -6,7 +6,7 @@ import pytest
 
 import vehicle as V
 from vehicle.params import GRAVITY
-from vehicle.track import Oval
+from vehicle.track import CheckpointPath, Oval
 from vehicle.trim import trim
 
 
@@ -55,3 +55,36 @@ def test_oval_geometry():
             assert e_y == pytest.approx(off, abs=1e-9) and e_psi == pytest.approx(0.05, abs=1e-12)
     assert o.curvature(10.0) == 0 and o.curvature(300.0) == pytest.approx(1 / 300)
     assert o.bank(300.0) == pytest.approx(math.radians(20)) and o.bank(10.0) == pytest.approx(math.radians(9))
+
+
+def test_checkpoint_path_passes_each_checkpoint_level():
+    cps = [(150.0, -3.0), (350.0, 0.0)]
+    path = CheckpointPath(cps)
+    for x, y in cps:
+        s, e_y, e_psi = path.project(x, y, 0.0)
+        assert abs(e_y) < 1e-9 and abs(e_psi) < 1e-9           # on the line, heading +x
+        assert path.y_at(x) == pytest.approx(y, abs=1e-12)
+    # the quintic's midpoint and its closed-form peak slope 15/8 dy/dx
+    assert path.y_at(75.0) == pytest.approx(-1.5, abs=1e-12)
+    s_mid = path.project(75.0, -1.5, 0.0)[0]
+    assert path.pose(s_mid)[2] == pytest.approx(math.atan(-3.0 / 150.0 * 15 / 8), rel=1e-6)
+
+
+def test_checkpoint_path_curvature_is_the_heading_rate():
+    path = CheckpointPath([(150.0, -3.0), (350.0, 0.0)])
+    for s in (20.0, 60.0, 140.0, 200.0, 330.0):
+        h = 0.5                                                # finite difference of heading in arc length
+        fd = (path.pose(s + h)[2] - path.pose(s - h)[2]) / (2 * h)
+        assert path.curvature(s) == pytest.approx(fd, rel=2e-3, abs=1e-8)
+    assert path.curvature(400.0) == 0.0                        # straight after the last checkpoint
+
+
+def test_checkpoint_path_projection_offsets_along_the_normal():
+    path = CheckpointPath([(150.0, -3.0), (350.0, 0.0)])
+    s0 = 100.0
+    x, y, th = path.pose(s0)
+    for d in (-0.7, 0.4):                                      # left of the line is positive
+        px, py = x - d * math.sin(th), y + d * math.cos(th)
+        s, e_y, e_psi = path.project(px, py, th + 0.01)
+        assert s == pytest.approx(s0, abs=1e-3) and e_y == pytest.approx(d, abs=1e-5)
+        assert e_psi == pytest.approx(0.01, abs=1e-6)
