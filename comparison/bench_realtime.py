@@ -59,6 +59,20 @@ def time_realtime(vehicle: str, N: int, backend: str, steps: int) -> dict:
             "setup": times[0]}
 
 
+def time_scenario(name: str, backend: str, tol: float | None = None) -> dict:
+    """Per-step times [s] of the realtime controller driving a shipped scenario's closed loop."""
+    from vehicle.scenarios import load_scenario
+    from .closed_loop import run_closed_loop
+    from .controllers import RealtimeController
+    sc = load_scenario(name)
+    tol = tol if tol is not None else (1e-5 if backend == "osqp" else 1e-7)
+    ctrl = RealtimeController(sc.vehicle, sc.settings, backend=backend, tol=tol)
+    df = run_closed_loop(sc, ctrl)
+    t = df.step_time.to_numpy()[1:]                     # the first step sets the solver up
+    return {"vehicle": f"{sc.vehicle.name} ({name})", "N": sc.settings.N, "times": t,
+            "iterations": df.iterations.to_numpy()[1:], "not_optimal": int((df.status != "optimal").sum())}
+
+
 def time_naive(vehicle: str, N: int, steps: int) -> dict:
     """Per-step times [s] of the rebuild-everything baseline in the same closed loop."""
     p, plant, s, x, W, ref = _case(vehicle, N)
@@ -127,8 +141,16 @@ def machine() -> str:
 def run(args) -> int:
     from .progress import Progress
     bar = Progress("bench realtime")
-    df = run_bench(tuple(args.vehicle), tuple(args.N), tuple(args.backend), args.steps, args.naive_steps,
-                   progress=bar.update)
+    if args.scenario:
+        rows = []
+        for i, b in enumerate(args.backend):
+            r = time_scenario(args.scenario, b)
+            rows.append(_row(r["vehicle"], r["N"], b, r["times"], r["iterations"], r["not_optimal"]))
+            bar.update(i + 1, len(args.backend), f"{args.scenario} {b}")
+        df = pd.DataFrame(rows)
+    else:
+        df = run_bench(tuple(args.vehicle), tuple(args.N), tuple(args.backend), args.steps, args.naive_steps,
+                       progress=bar.update)
     bar.close()
     cols = ["vehicle", "N", "backend", "steps", "p50_ms", "p99_ms", "p99.9_ms", "max_ms", "rate_Hz", "iters_p50",
             "not_optimal"] + (["speedup_vs_naive"] if "speedup_vs_naive" in df else [])

@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
                     choices=["osqp", "casadi-osqp", "casadi-qpoases", "casadi-hpipm"], help="QP backends")
     rt.add_argument("--steps", type=int, default=300, help="closed-loop steps per case")
     rt.add_argument("--naive-steps", type=int, default=30, help="steps of the naive baseline (0: skip)")
+    rt.add_argument("--scenario", default=None,
+                    help="time the controller through this shipped scenario's closed loop instead "
+                         "(e.g. dallara_overtake_nominal; --vehicle, --N and --steps are then the scenario's)")
     rt.add_argument("--out", default=None, help="write the table as CSV")
     rt.set_defaults(handler="comparison.bench_realtime", single_thread=True)
 
