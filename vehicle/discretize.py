@@ -67,12 +67,17 @@ def discretize(model: LinearModel, dt: float, method: str = "zoh") -> DiscreteMo
     cols = [model.E, model.D[:, None], model.C_phi[:, None], model.C_kappa[:, None]]
     G = np.hstack(cols)
     if method == "zoh":
+        # expm([[A, G], [0, 0]] dt) = [[Ad, Gam G], [0, I]], Gam = int_0^dt e^(A s) ds: with more
+        # held columns than states, exponentiate [[A, I], [0, 0]] (2n square) for Gam and multiply
         m = G.shape[1]
-        M = np.zeros((n + m, n + m))
+        right = np.eye(n) if m > n else G
+        k_aug = right.shape[1]
+        M = np.zeros((n + k_aug, n + k_aug))
         M[:n, :n] = model.A
-        M[:n, n:] = G
+        M[:n, n:] = right
         Phi = expm(M * dt)
-        Ad, Gd = Phi[:n, :n], Phi[:n, n:]
+        Ad = Phi[:n, :n]
+        Gd = Phi[:n, n:] @ G if m > n else Phi[:n, n:]
     else:
         Ad, Gd = np.eye(n) + model.A * dt, G * dt
     k = model.E.shape[1]
