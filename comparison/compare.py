@@ -58,11 +58,23 @@ def plot_comparison(sc, trajs: dict, out_dir: Path) -> list[Path]:
     paths = []
     if sc.vehicle.model == "vhs":
         fig, ax = plt.subplots(figsize=(8, 3.5))
+        track = sc.reference.get("track")
+        if track is not None:                       # the reference line, over the stretch driven
+            s_end = max(float(np.nanmax(df.s)) if "s" in df and df.s.notna().any() else 0.0
+                        for df in trajs.values())
+            s_end = s_end or max(float(df.x.max()) for df in trajs.values())
+            poses = np.array([track.pose(si) for si in np.linspace(0.0, s_end, 400)])
+            ax.plot(poses[:, 0], poses[:, 1], "k--", lw=0.8, label="reference line")
         for name, df in trajs.items():
-            ax.plot(df.x, df.y, label=name)
-        for cx, cy in sc.reference["checkpoints"]:
+            x, y = df.x.to_numpy(), df.y.to_numpy()
+            end = df.attrs.get("final_state")
+            if end:                                 # where the last command leaves the car
+                x, y = np.append(x, end["x"]), np.append(y, end["y"])
+            ax.plot(x, y, label=name)
+        for cx, cy in sc.reference.get("checkpoints", ()):
             ax.plot(cx, cy, "k*", ms=10)
-        ax.set(xlabel="x [m]", ylabel="y [m]", title=f"{sc.name}: trajectories (stars: checkpoints)")
+        what = "stars: checkpoints" if "checkpoints" in sc.reference else "oval centre line"
+        ax.set(xlabel="x [m]", ylabel="y [m]", title=f"{sc.name}: trajectories ({what})")
         ax.legend()
         ax.grid(alpha=0.3)
         paths.append(save(fig, out_dir / "trajectories.png"))
