@@ -87,6 +87,13 @@ class ReferenceGenerator:
             return np.array([0.0, 0.0, 0.0, self.sc.speed * kappa, 0.0, 0.0]), np.nan
         return trim_reference(t, True, ROLL_SIGN), t.max_abs_alpha
 
+    def _next_checkpoint(self, x: float):
+        """The first checkpoint not yet passed at x (None after the last); advances ``k_cp``."""
+        cps = self.sc.reference["checkpoints"]
+        while self.k_cp < len(cps) and x >= cps[self.k_cp][0]:
+            self.k_cp += 1
+        return cps[self.k_cp] if self.k_cp < len(cps) else None
+
     def __call__(self, state: dict) -> dict:
         sc, p = self.sc, self.sc.vehicle
         u = sc.speed
@@ -105,17 +112,12 @@ class ReferenceGenerator:
             bank = track.bank(s)
             refs = [self._trim_ref(kap, track.bank(sk)) for kap, sk in zip(kappa, stages)]
             x_ref = np.array([r[0] for r in refs])
-            target = None
-            if ref["kind"] == "checkpoints":
-                while self.k_cp < len(ref["checkpoints"]) and state["x"] >= ref["checkpoints"][self.k_cp][0]:
-                    self.k_cp += 1
-                target = ref["checkpoints"][self.k_cp] if self.k_cp < len(ref["checkpoints"]) else None
+            target = self._next_checkpoint(state["x"]) if ref["kind"] == "checkpoints" else None
             return {"x_ref": x_ref, "r_d": u * track.curvature(s), "y_ref": state["y"] - e_y,
                     "psi_ref": state["psi"] - e_psi, "e_y": e_y, "target": target, "bank": bank,
                     "kappa": kappa, "s": s, "trim_alpha": self._trim_ref(track.curvature(s), bank)[1]}
         cps = ref["checkpoints"]
-        while self.k_cp < len(cps) and state["x"] >= cps[self.k_cp][0]:
-            self.k_cp += 1
+        self._next_checkpoint(state["x"])
         if self.k_cp < len(cps):
             xa, ya = (0.0, 0.0) if self.k_cp == 0 else cps[self.k_cp - 1]
             xb, yb = cps[self.k_cp]
@@ -213,7 +215,7 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
     refgen = ReferenceGenerator(sc)
     rng = np.random.default_rng(seed)
     steps = steps or sc.steps
-    rows, final = [], None
+    rows = []
     p = sc.vehicle
     r_max = yaw_rate_bound(p, sc.speed)
     for k in range(steps):
@@ -254,11 +256,11 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                     "cost": out.cost})
         rows.append(row)
         x = plant.step(x, W, sc.dt)
-        if k == steps - 1:   # where the last command leaves the car (checkpoints are passed here)
-            final = {"t": steps * sc.dt, **dict(zip(names, map(float, x)))}
         if progress:
             progress(k + 1, steps, f"{sc.name} {getattr(ctrl, 'name', controller)}")
     df = pd.DataFrame(rows).set_index("t")
+    # where the last command leaves the car (the overtake's last checkpoint is passed there)
+    final = {"t": steps * sc.dt, **dict(zip(names, map(float, x)))}
     import casadi
     import osqp
     import pyomo

@@ -20,7 +20,7 @@ from vehicle.scenarios import load_scenario
 
 from .closed_loop import run_closed_loop
 from .crosscheck import crosscheck
-from .metrics import closed_loop_cost, trajectory_metrics
+from .metrics import closed_loop_cost, driven_xy, trajectory_metrics
 from .plotting import pyplot, save
 from .tables import format_frame
 
@@ -66,11 +66,7 @@ def plot_comparison(sc, trajs: dict, out_dir: Path) -> list[Path]:
             poses = np.array([track.pose(si) for si in np.linspace(0.0, s_end, 400)])
             ax.plot(poses[:, 0], poses[:, 1], "k--", lw=0.8, label="reference line")
         for name, df in trajs.items():
-            x, y = df.x.to_numpy(), df.y.to_numpy()
-            end = df.attrs.get("final_state")
-            if end:                                 # where the last command leaves the car
-                x, y = np.append(x, end["x"]), np.append(y, end["y"])
-            ax.plot(x, y, label=name)
+            ax.plot(*driven_xy(df), label=name)
         for cx, cy in sc.reference.get("checkpoints", ()):
             ax.plot(cx, cy, "k*", ms=10)
         what = "stars: checkpoints" if "checkpoints" in sc.reference else "oval centre line"

@@ -28,10 +28,7 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
         out["rms_e_y"] = float(np.sqrt(np.nanmean(e**2)))
         out["max_abs_e_y"] = float(np.nanmax(np.abs(e)))
     if scenario.reference["kind"] == "checkpoints":
-        x, y = df.x.to_numpy(), df.y.to_numpy()
-        end = df.attrs.get("final_state")     # the state the last command leads to
-        if end:
-            x, y = np.append(x, end["x"]), np.append(y, end["y"])
+        x, y = driven_xy(df)
         for i, (cx, cy) in enumerate(scenario.reference["checkpoints"]):
             if x[-1] >= cx:
                 out[f"checkpoint_error_{i + 1}"] = float(np.interp(cx, x, y) - cy)
@@ -57,6 +54,15 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     out["final_r"] = float(df.r.iloc[-1])
     out["not_optimal"] = int((df.status != "optimal").sum())
     return out
+
+
+def driven_xy(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """The positions driven [m], with the state the last command leads to (``attrs["final_state"]``)."""
+    x, y = df.x.to_numpy(), df.y.to_numpy()
+    end = df.attrs.get("final_state")
+    if end:
+        x, y = np.append(x, end["x"]), np.append(y, end["y"])
+    return x, y
 
 
 def straight_line_alpha(scenario) -> float:

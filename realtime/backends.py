@@ -105,6 +105,8 @@ class OSQPBackend:
     name = "osqp"
     #: accept the hard point when |multiplier| <= (1 - CERT_MARGIN) rho
     CERT_MARGIN = 1e-3
+    #: a full-QP plan with a slack above this (physical units) keeps the full QP first
+    SLACK_USED = 1e-7
 
     def __init__(self, eps_abs: float = 1e-7, eps_rel: float = 1e-7, max_iter: int = 10000,
                  time_limit: float | None = None, polish: bool = True, hard_first: bool = True,
@@ -120,6 +122,9 @@ class OSQPBackend:
         self._solver = self._structure = None
         self._hard = self._hard_structure = None
         self.last_hard = None          # (status, iterations) of the last hard attempt
+        # while plans keep needing slack the full QP goes first (its solver stays warm and its
+        # step size adapted); the hard QP is tried again once a plan needs none
+        self._needs_slack = False
 
     def update_settings(self, **settings) -> None:
         """Change OSQP settings (e.g. ``max_iter``, ``time_limit``) for the next solves, live solvers included."""
@@ -147,7 +152,8 @@ class OSQPBackend:
             else:
                 self._solver, self._structure = solver, structure
         else:
-            solver.update(q=q, l=lo, u=hi, Px=Px, Ax=Ax)
+            with silenced_stdout():    # OSQP prints its own errors (e.g. a KKT that is not quasidefinite)
+                solver.update(q=q, l=lo, u=hi, Px=Px, Ax=Ax)
         return solver
 
     def solve(self, qp: CondensedQP, warm_x: np.ndarray | None = None, warm_y: np.ndarray | None = None) -> QPSolution:
@@ -155,7 +161,7 @@ class OSQPBackend:
         st = qp.structure
         spent_iter, spent_time = 0, 0.0
         self.last_hard = None
-        if self.hard_first and st.c > 0:
+        if self.hard_first and st.c > 0 and not self._needs_slack:
             sol = self._solve_hard(qp, warm_x, warm_y)
             if sol.phase == "hard":
                 return sol
@@ -165,6 +171,8 @@ class OSQPBackend:
         sol = self._solve_soft(qp, warm_x, warm_y)
         sol.iterations += spent_iter
         sol.solve_time += spent_time
+        if sol.status in ("optimal", "inaccurate"):
+            self._needs_slack = bool(sol.slack.max(initial=0.0) > self.SLACK_USED)
         return sol
 
     def _run(self, solver):

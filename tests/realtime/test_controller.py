@@ -157,3 +157,21 @@ def test_hard_point_is_refused_when_violating_pays():
     assert oracle.slack.max() > 1e-4                           # the optimum does violate
     assert np.allclose(sol.slack, oracle.slack, atol=1e-6)
     assert sol.objective == pytest.approx(oracle.objective, rel=1e-7)
+
+
+def test_full_qp_goes_first_while_plans_need_slack():
+    from realtime.backends import OSQPBackend
+    from realtime.qp import build_qp, stabilizing_gain
+    p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)          # infeasible: slack needed
+    bad = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+    good = _active_yaw_problem()
+    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9)
+    qp_bad, qp_good = (build_qp(pr, K=stabilizing_gain(pr)) for pr in (bad, good))
+    first = backend.solve(qp_bad)
+    assert backend.last_hard[0] == "infeasible" and first.phase == "soft" and first.slack.max() > 0.05
+    again = backend.solve(qp_bad)
+    assert backend.last_hard is None and again.phase == "soft"   # no wasted hard attempt
+    backend.solve(qp_good)                                        # the full QP, and it needs no slack
+    assert backend.last_hard is None
+    back = backend.solve(qp_good)
+    assert back.phase == "hard"                                   # so the hard QP is tried again
