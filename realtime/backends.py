@@ -191,6 +191,8 @@ class OSQPBackend:
             # soft-layout duals [inputs, upper rows, lower rows, s >= 0] -> one two-sided row each
             y = None if warm_y is None else np.concatenate([warm_y[:nu], warm_y[nu:nu + nc] + warm_y[nu + nc:nu + 2 * nc]])
             solver.warm_start(x=warm_x[:nu], y=y)
+        else:   # no start given: from zero, not from whatever QP this solver saw last
+            solver.warm_start(x=np.zeros(nu), y=np.zeros(nu + nc))
         res, wall = self._run(solver)
         info = res.info
         status = _osqp_status(info.status_val)
@@ -217,6 +219,8 @@ class OSQPBackend:
                                   qp.lower, qp.upper)
         if warm_x is not None:
             solver.warm_start(x=warm_x, y=warm_y)
+        else:
+            solver.warm_start(x=np.zeros(st.n_z), y=np.zeros(st.n_rows))
         res, wall = self._run(solver)
         info = res.info
         status = _osqp_status(info.status_val)

@@ -165,7 +165,7 @@ def test_full_qp_goes_first_while_plans_need_slack():
     p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)          # infeasible: slack needed
     bad = build_problem(p, s, x, np.zeros(8), np.zeros(6))
     good = _active_yaw_problem()
-    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9)
+    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=5000)   # the policy, not the budget
     qp_bad, qp_good = (build_qp(pr, K=stabilizing_gain(pr)) for pr in (bad, good))
     first = backend.solve(qp_bad)
     assert backend.last_hard[0] == "infeasible" and first.phase == "soft" and first.slack.max() > 0.05
