@@ -79,7 +79,9 @@ class OSQPBackend:
     constraint's multiplier is below that constraint's penalty rho (the
     slacks' optimality condition at s = 0).  Otherwise (infeasible, iteration
     budget, or a multiplier at or above rho: a violation would pay) the full
-    QP with slacks is solved.  Both solvers are set up once and then updated
+    QP with slacks is solved, within what is left of the time budget; and while
+    its plans keep needing slack it goes first, so its solver stays warm through
+    a stretch of violations.  Both solvers are set up once and then updated
     with new values (fixed sparsity) and warm started.
 
     Parameters
@@ -168,6 +170,9 @@ class OSQPBackend:
             spent_iter, spent_time = sol.iterations, sol.solve_time
             if warm_x is None and sol.status == "optimal" and sol.z is not None:
                 warm_x = sol.z        # optimal but priced above rho: a good start for the full QP
+        limit = self.settings["time_limit"]
+        if limit < 1e9 and self._solver is not None:     # the budget is per step, both attempts together
+            self._solver.update_settings(time_limit=max(limit - spent_time, 1e-6))
         sol = self._solve_soft(qp, warm_x, warm_y)
         sol.iterations += spent_iter
         sol.solve_time += spent_time

@@ -175,3 +175,11 @@ def test_full_qp_goes_first_while_plans_need_slack():
     assert backend.last_hard is None
     back = backend.solve(qp_good)
     assert back.phase == "hard"                                   # so the hard QP is tried again
+
+
+def test_time_budget_covers_both_attempts_and_falls_back():
+    p, s, x = _dallara_case(r0=0.1)
+    mpc = RealtimeMPC(p, s, time_limit=1e-6)                     # no QP solves in a microsecond
+    first = mpc.step(x, np.zeros(8), np.zeros(6))
+    assert first.status == "time_limit" and "fallback" in first.flags
+    assert first.solve_time < 0.05                               # neither attempt ran on
