@@ -109,6 +109,8 @@ class OSQPBackend:
     CERT_MARGIN = 1e-3
     #: a full-QP plan with a slack above this (physical units) keeps the full QP first
     SLACK_USED = 1e-7
+    #: at the iteration budget, residuals within this factor of the tolerances give "inaccurate"
+    INACCURATE_FACTOR = 10.0
 
     def __init__(self, eps_abs: float = 1e-7, eps_rel: float = 1e-7, max_iter: int = 10000,
                  time_limit: float | None = None, polish: bool = True, hard_first: bool = True,
@@ -186,6 +188,23 @@ class OSQPBackend:
             res = solver.solve(raise_error=False)
         return res, time.perf_counter() - t0
 
+    def _near_tolerance(self, qp: CondensedQP, z: np.ndarray, y: np.ndarray) -> bool:
+        """At the iteration budget: are OSQP's residuals within ``INACCURATE_FACTOR`` of its tolerances?
+
+        The same tests OSQP stops on (infinity norms, unscaled data), with the tolerances widened:
+        ||Az - proj(Az)|| <= f (eps_abs + eps_rel max(||Az||, ||proj(Az)||)) and
+        ||Pz + q + A'y|| <= f (eps_abs + eps_rel max(||Pz||, ||A'y||, ||q||)).
+        """
+        f, ea, er = self.INACCURATE_FACTOR, self.settings["eps_abs"], self.settings["eps_rel"]
+        A, H = qp.A, qp.H
+        Az = A @ z
+        zp = np.clip(Az, qp.lower, qp.upper)
+        Pz, Aty = H @ z, A.T @ y
+        inf = lambda v: float(np.max(np.abs(v), initial=0.0))
+        prim = inf(Az - zp) <= f * (ea + er * max(inf(Az), inf(zp)))
+        dual = inf(Pz + qp.g + Aty) <= f * (ea + er * max(inf(Pz), inf(Aty), inf(qp.g)))
+        return prim and dual
+
     def _solve_hard(self, qp: CondensedQP, warm_x, warm_y) -> QPSolution:
         st = qp.structure
         nu, nc = st.N * st.m, st.N * st.c
@@ -230,6 +249,8 @@ class OSQPBackend:
         info = res.info
         status = _osqp_status(info.status_val)
         z = np.asarray(res.x, dtype=float)
+        if status == "max_iter" and np.all(np.isfinite(z)) and self._near_tolerance(qp, z, np.asarray(res.y, float)):
+            status = "inaccurate"      # flagged by the controller, and used instead of the shifted plan
         if not np.all(np.isfinite(z)):
             z = np.zeros(st.n_z)
             status = "error" if status in ("optimal", "inaccurate") else status

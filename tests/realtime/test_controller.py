@@ -183,3 +183,18 @@ def test_time_budget_covers_both_attempts_and_falls_back():
     first = mpc.step(x, np.zeros(8), np.zeros(6))
     assert first.status == "time_limit" and "fallback" in first.flags
     assert first.solve_time < 0.05                               # neither attempt ran on
+
+
+def test_near_tolerance_check_accepts_an_optimum_and_refuses_a_perturbed_point():
+    from realtime.backends import OSQPBackend
+    from realtime.qp import build_qp, stabilizing_gain
+    p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)          # slack active: every row type in play
+    prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+    qp = build_qp(prob, K=stabilizing_gain(prob))
+    full = OSQPBackend(eps_abs=1e-10, eps_rel=1e-10, hard_first=False).solve(qp)
+    assert full.status == "optimal"
+    check = OSQPBackend(eps_abs=1e-6, eps_rel=1e-6)
+    assert check._near_tolerance(qp, full.z, full.y)
+    z = full.z.copy()
+    z[0] += 1e-2                                                 # a visibly wrong first move
+    assert not check._near_tolerance(qp, z, full.y)
