@@ -65,6 +65,16 @@ class Structure:
         return self.N * (self.m + 3 * self.c)
 
 
+def _csc_pattern(ids: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
+    """(pattern of ones, source ids in CSC order) of the entries of ``ids`` that are >= 0."""
+    rows, cols = np.nonzero(ids >= 0)
+    order = np.lexsort((rows, cols))            # CSC: by column, then row
+    rows, cols = rows[order], cols[order]
+    M = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=ids.shape)
+    M.sort_indices()
+    return M, ids[rows, cols]
+
+
 @lru_cache(maxsize=32)
 def structure(N: int, m: int, c: int) -> Structure:
     """The fixed QP pattern for horizon N, m decisions and c state constraints per stage.
@@ -95,16 +105,8 @@ def structure(N: int, m: int, c: int) -> Structure:
     A_ids[nu + nc:nu + 2 * nc, nu:] = eye_plus
     A_ids[nu + 2 * nc:, nu:] = eye_plus
 
-    def pattern(ids):
-        rows, cols = np.nonzero(ids >= 0)
-        order = np.lexsort((rows, cols))            # CSC: by column, then row
-        rows, cols = rows[order], cols[order]
-        M = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=ids.shape)
-        M.sort_indices()
-        return M, ids[rows, cols]
-
-    Pc, P_map = pattern(P_ids)
-    Ac, A_map = pattern(A_ids)
+    Pc, P_map = _csc_pattern(P_ids)
+    Ac, A_map = _csc_pattern(A_ids)
     return Structure(N, m, c, Pc, Ac, P_map, A_map)
 
 
@@ -135,17 +137,8 @@ def hard_structure(N: int, m: int, c: int) -> HardStructure:
     h_mask = np.kron(np.tril(np.ones((N, N))), np.ones((c, m))) > 0
     A_ids = np.vstack([np.where(tv_mask, np.arange(nu * nu).reshape(nu, nu), -1),
                        np.where(h_mask, nu * nu + np.arange(nc * nu).reshape(nc, nu), -1)])
-
-    def pattern(ids):
-        rows, cols = np.nonzero(ids >= 0)
-        order = np.lexsort((rows, cols))
-        rows, cols = rows[order], cols[order]
-        M = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=ids.shape)
-        M.sort_indices()
-        return M, ids[rows, cols]
-
-    Pc, P_map = pattern(P_ids)
-    Ac, A_map = pattern(A_ids)
+    Pc, P_map = _csc_pattern(P_ids)
+    Ac, A_map = _csc_pattern(A_ids)
     return HardStructure(N, m, c, Pc, Ac, P_map, A_map)
 
 
