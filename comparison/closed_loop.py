@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import platform
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import pandas as pd
@@ -39,6 +40,18 @@ class LineRef:
         return -(x - self.x0) * s + (y - self.y0) * c, heading - self.psi
 
 
+@lru_cache(maxsize=8192)
+def _road_trim(p, tire, speed: float, kappa: float, bank: float):
+    """The trim of (speed, curvature, bank), shared by every run in this process (a sweep
+    worker runs many); None where the tires cannot hold it."""
+    from vehicle.trim import trim
+    try:
+        t = trim(p, tire, speed, bank, kappa)
+    except ValueError:
+        return None
+    return t if abs(t.v_y) < 0.3 * speed else None
+
+
 class ReferenceGenerator:
     """The scenario's reference at each step (paper Section III, MODEL_NOTES 4).
 
@@ -58,12 +71,7 @@ class ReferenceGenerator:
         """Cached trim at (kappa, bank); None where the tires cannot hold it."""
         key = (round(kappa, 10), round(bank, 10))
         if key not in self._trims:
-            from vehicle.trim import trim
-            try:
-                t = trim(self.sc.vehicle, self._tire, self.sc.speed, bank, kappa)
-                self._trims[key] = t if abs(t.v_y) < 0.3 * self.sc.speed else None
-            except ValueError:
-                self._trims[key] = None
+            self._trims[key] = _road_trim(self.sc.vehicle, self._tire, self.sc.speed, *key)
         return self._trims[key]
 
     #: curvature step [1/m] of the trim table on lines whose curvature varies continuously
