@@ -10,6 +10,8 @@ import argparse
 import os
 import sys
 
+from .names import CONTROLLERS
+
 
 def _positive(text: str) -> float:
     try:
@@ -146,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Closed loop of one controller; prints its metrics, writes the trajectory "
                                     "CSV and the paper's plots.")
     ru.add_argument("scenario", help="scenario name or TOML path")
-    ru.add_argument("--controller", choices=("realtime", "realtime-trajectory", "cftoc", "nmpc"),
+    ru.add_argument("--controller", choices=CONTROLLERS,
                     default="realtime", help="controller")
     ru.add_argument("--steps", type=int, default=None, help="steps (default: the scenario's)")
     ru.add_argument("--noise", action="append", metavar="STATE=SD",
@@ -162,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "NMPC, the open-loop agreement of the realtime QP with the CFTOC, and write overlay plots.")
     co.add_argument("scenario", help="scenario name or TOML path")
     co.add_argument("--controllers", nargs="+", default=["realtime", "cftoc", "nmpc"],
-                    choices=("realtime", "realtime-trajectory", "cftoc", "nmpc"), help="controllers")
+                    choices=CONTROLLERS, help="controllers")
     co.add_argument("--steps", type=int, default=None, help="steps (default: the scenario's)")
     co.add_argument("--every", type=int, default=5, help="open-loop agreement on every k-th step (0: skip)")
     co.add_argument("--out-dir", default="out/compare", help="folder for plots and CSV")
@@ -173,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "tables and the plots inlined.")
     rp.add_argument("scenario", nargs="+", help="scenarios")
     rp.add_argument("--controllers", nargs="+", default=["realtime", "cftoc", "nmpc"],
-                    choices=("realtime", "realtime-trajectory", "cftoc", "nmpc"), help="controllers")
+                    choices=CONTROLLERS, help="controllers")
     rp.add_argument("--steps", type=int, default=None, help="steps (default: each scenario's)")
     rp.add_argument("--out", default="out/report.html", help="the HTML file")
     rp.set_defaults(handler="comparison.report")

@@ -16,7 +16,7 @@ import numpy as np
 from vehicle.problem import build_problem
 from vehicle.tires import make_tire
 
-CONTROLLERS = ("realtime", "realtime-trajectory", "cftoc", "nmpc")
+from .names import CONTROLLERS  # noqa: F401  (re-exported: sweep and callers read it here)
 
 
 @dataclass
@@ -104,6 +104,10 @@ def make_controller(kind: str, scenario):
     if kind == "realtime-trajectory":
         from dataclasses import replace
         c = RealtimeController(p, replace(s, linearization="trajectory"))
+        c.name = kind
+        return c
+    if kind == "realtime-qpoases":
+        c = RealtimeController(p, s, backend="casadi-qpoases")
         c.name = kind
         return c
     if kind == "cftoc":
