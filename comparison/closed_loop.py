@@ -64,15 +64,11 @@ class ReferenceGenerator:
         self.sc = scenario
         self.k_cp = 0
         self.s = None
-        self._trims = {}
         self._tire = V.make_tire(scenario.vehicle)
 
     def trim(self, kappa: float, bank: float):
         """Cached trim at (kappa, bank); None where the tires cannot hold it."""
-        key = (round(kappa, 10), round(bank, 10))
-        if key not in self._trims:
-            self._trims[key] = _road_trim(self.sc.vehicle, self._tire, self.sc.speed, *key)
-        return self._trims[key]
+        return _road_trim(self.sc.vehicle, self._tire, self.sc.speed, round(kappa, 10), round(bank, 10))
 
     #: curvature step [1/m] of the trim table on lines whose curvature varies continuously
     KAPPA_STEP = 1e-5

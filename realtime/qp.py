@@ -37,14 +37,8 @@ STATUSES = ("optimal", "inaccurate", "infeasible", "max_iter", "time_limit", "er
 
 
 @dataclass(frozen=True)
-class Structure:
-    """Fixed sparsity of the QP for one (N, m, c).
-
-    ``P_pattern`` (upper triangle, CSC) and ``A_pattern`` (CSC) hold ones.
-    ``P_map`` and ``A_map`` index a flat source vector of the changing blocks
-    (see :meth:`CondensedQP.P_values`, :meth:`CondensedQP.A_values`) in CSC
-    order, so one gather yields the values a persistent solver is updated with.
-    """
+class _Pattern:
+    """A fixed QP sparsity for one (N, m, c): patterns of ones and the gathers that fill them."""
 
     N: int
     m: int
@@ -53,6 +47,17 @@ class Structure:
     A_pattern: sp.csc_matrix
     P_map: np.ndarray
     A_map: np.ndarray
+
+
+@dataclass(frozen=True)
+class Structure(_Pattern):
+    """Fixed sparsity of the QP for one (N, m, c).
+
+    ``P_pattern`` (upper triangle, CSC) and ``A_pattern`` (CSC) hold ones.
+    ``P_map`` and ``A_map`` index a flat source vector of the changing blocks
+    (see :meth:`CondensedQP.P_values`, :meth:`CondensedQP.A_values`) in CSC
+    order, so one gather yields the values a persistent solver is updated with.
+    """
 
     @property
     def n_z(self) -> int:
@@ -111,21 +116,13 @@ def structure(N: int, m: int, c: int) -> Structure:
 
 
 @dataclass(frozen=True)
-class HardStructure:
+class HardStructure(_Pattern):
     """Fixed sparsity of the hard-constrained QP (no slacks) for one (N, m, c).
 
     Decisions v only; rows [Tv; Hbar Su] with the state constraints as one
     two-sided row each.  ``P_map`` indexes ``Hvv.ravel()``, ``A_map`` indexes
     ``[Tv.ravel(), HSu.ravel()]``, both in CSC order.
     """
-
-    N: int
-    m: int
-    c: int
-    P_pattern: sp.csc_matrix
-    A_pattern: sp.csc_matrix
-    P_map: np.ndarray
-    A_map: np.ndarray
 
 
 @lru_cache(maxsize=32)
