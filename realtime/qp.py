@@ -30,6 +30,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.sparse as sp
 
+from . import kernel
 from .condense import Condensed, condense
 
 INF = np.inf
@@ -141,7 +142,11 @@ def hard_structure(N: int, m: int, c: int) -> HardStructure:
 
 @dataclass
 class CondensedQP:
-    """Numeric data of one step's QP (its changing blocks) plus its fixed structure."""
+    """Numeric data of one step's QP (its changing blocks) plus its fixed structure.
+
+    ``condensed`` (the prediction matrices) is computed on first access when
+    the compiled kernel assembled the QP without forming them.
+    """
 
     structure: Structure
     Hvv: np.ndarray         # (N m, N m) Hessian block of v
@@ -152,9 +157,18 @@ class CondensedQP:
     lower: np.ndarray
     upper: np.ndarray
     constant: float
-    condensed: Condensed
+    condensed_: Condensed | None
     free: np.ndarray        # free response e (N n)
     free_u: np.ndarray      # free input response t (N m)
+    source: tuple = field(default=None, repr=False)   # (problem, K) for the lazy ``condensed``
+
+    @property
+    def condensed(self) -> Condensed:
+        """The prediction matrices (see :mod:`realtime.condense`)."""
+        if self.condensed_ is None:
+            problem, K = self.source
+            self.condensed_ = condense(problem, K)
+        return self.condensed_
 
     def P_values(self) -> np.ndarray:
         """Upper-triangle Hessian values in the structure's CSC order."""
@@ -242,11 +256,17 @@ class QPSolution:
         return self.status == "optimal"
 
 
-def build_qp(problem, condensed: Condensed | None = None, K: np.ndarray | None = None) -> CondensedQP:
+def build_qp(problem, condensed: Condensed | None = None, K: np.ndarray | None = None,
+             use_kernel: bool = True) -> CondensedQP:
     """Condense ``problem`` (a :class:`vehicle.problem.MPCProblem`) and assemble its QP.
 
     ``K`` (m, n) pre-stabilizes the condensing (see :mod:`realtime.condense`).
+    Time-invariant problems go through the compiled kernel when it is
+    available (:mod:`realtime.kernel`); ``use_kernel=False`` forces numpy.
     """
+    if (condensed is None and use_kernel and kernel.enabled and problem.info.get("time_invariant")
+            and kernel.available()):
+        return _build_qp_kernel(problem, K)
     cd = condensed or condense(problem, K)
     N, n, m = problem.N, problem.n, problem.m
     c = len(problem.constraint_names)
@@ -285,6 +305,48 @@ def build_qp(problem, condensed: Condensed | None = None, K: np.ndarray | None =
     return CondensedQP(st, Hvv, Hss, g, Tv, HSu, lo, hi, constant, cd, e, t)
 
 
+@lru_cache(maxsize=32)
+def _bound_templates(N: int, m: int, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) of the QP rows with the fixed parts (slack rows, one-sided infinities) filled."""
+    nu, nc = N * m, N * c
+    lo = np.concatenate([np.zeros(nu), np.full(nc, -INF), np.zeros(2 * nc)])
+    hi = np.concatenate([np.zeros(nu + nc), np.full(2 * nc, INF)])
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return lo, hi
+
+
+def _build_qp_kernel(problem, K) -> CondensedQP:
+    """:func:`build_qp` of a time-invariant problem by one call of the compiled kernel."""
+    N, n, m = problem.N, problem.n, problem.m
+    c = len(problem.constraint_names)
+    st = structure(N, m, c)
+    nu, nc = N * m, N * c
+    f64 = lambda a: np.ascontiguousarray(a, dtype=float)
+    Kc = np.zeros((m, n)) if K is None else f64(K)
+    base = problem.Ed[0] @ problem.W0 + problem.Dd[0] + problem.Cphi[0] * problem.bank
+    aff = base + np.multiply.outer(problem.kappa, problem.Ckap[0])
+    Hvv = np.empty((nu, nu))
+    Tv = np.empty((nu, nu))
+    HSu = np.empty((nc, nu))
+    e = np.empty(N * n)
+    t = np.empty(N * m)
+    g = np.empty(st.n_z)
+    g[nu:].reshape(N, c)[:] = problem.rho
+    lo_t, hi_t = _bound_templates(N, m, c)
+    lo, hi = lo_t.copy(), hi_t.copy()
+    constant = np.empty(1)
+    pl, ph = lo.ctypes.data, hi.ctypes.data
+    kernel.condense_lti(
+        N, n, m, c,
+        (f64(problem.A[0]), f64(problem.B[0]), Kc, aff, f64(problem.x0), f64(problem.x_ref), f64(problem.Q),
+         f64(problem.P), f64(problem.R), f64(problem.H), f64(problem.h_lb), f64(problem.h_ub), f64(problem.u_lb),
+         f64(problem.u_ub)),
+        (Hvv, g, Tv, HSu, e, t, pl, ph, pl + 8 * (nu + nc), ph + 8 * nu, constant))
+    Hss = 2 * np.tile(problem.rho_quadratic, N) if problem.rho_quadratic is not None else np.zeros(nc)
+    return CondensedQP(st, Hvv, Hss, g, Tv, HSu, lo, hi, float(constant[0]), None, e, t, source=(problem, K))
+
+
 def _diag_or_none(M: np.ndarray):
     """The diagonal of M when M is diagonal, else None."""
     d = np.diag(M)
@@ -295,7 +357,7 @@ def unpack(qp: CondensedQP, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(u (N, m), slack (c,)) from a QP point: the inputs U = Tv v + t, not v."""
     st = qp.structure
     nu = st.N * st.m
-    u = qp.condensed.Tv @ z[:nu] + qp.free_u
+    u = qp.Tv @ z[:nu] + qp.free_u
     return u.reshape(st.N, st.m), np.maximum(z[nu:], 0.0).reshape(st.N, st.c)
 
 
@@ -319,8 +381,17 @@ def shift_duals(st: Structure, y: np.ndarray) -> np.ndarray:
 
 def to_decisions(qp: CondensedQP, u: np.ndarray) -> np.ndarray:
     """v with Tv v + t = u (inverts the pre-stabilized input map; lower triangular)."""
-    from scipy.linalg import solve_triangular
-    return solve_triangular(qp.condensed.Tv, np.ravel(u) - qp.free_u, lower=True, check_finite=False)
+    global _TRTRS
+    if _TRTRS is None:
+        from scipy.linalg import get_lapack_funcs
+        _TRTRS = get_lapack_funcs("trtrs", dtype=np.float64)
+    v, info = _TRTRS(qp.Tv, np.ravel(u) - qp.free_u, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"the input map Tv is singular (LAPACK trtrs info {info})")
+    return v
+
+
+_TRTRS = None
 
 
 def stabilizing_gain(problem) -> np.ndarray:

@@ -112,3 +112,28 @@ def test_shift_duals_moves_each_block_one_stage_ahead():
     out = shift_duals(st, y)
     # inputs: stages [1, 2, 2] of [[0,1],[2,3],[4,5]]; then each (3x1) block [b1, b2, b2]
     assert out.tolist() == [2, 3, 4, 5, 4, 5, 7, 8, 8, 10, 11, 11, 13, 14, 14]
+
+
+@pytest.mark.parametrize("name,changes", [("dallara_av21", {"path_model": True}), ("dallara_av21", {"N": 1}),
+                                          ("general_ev", {}), ("general_ev", {"N": 3, "actuators": "all", "R": (1.0,) * 7})])
+@pytest.mark.parametrize("prestab", [False, True])
+def test_compiled_kernel_builds_the_numpy_qp(name, changes, prestab):
+    from realtime import kernel
+    if not kernel.available():
+        pytest.skip(f"no compiled kernel: {kernel.status}")
+    _, prob = _problem(name, **changes)
+    assert prob.info["time_invariant"]
+    K = stabilizing_gain(prob) if prestab else None
+    fast, ref = build_qp(prob, K=K), build_qp(prob, K=K, use_kernel=False)
+    assert fast.condensed_ is None and ref.condensed_ is not None      # the kernel path was taken
+    for f in ("Hvv", "Hss", "g", "Tv", "HSu", "lower", "upper", "free", "free_u"):
+        a, b = getattr(fast, f), getattr(ref, f)
+        assert np.array_equal(np.isinf(a), np.isinf(b)), f
+        fin = np.isfinite(b)
+        assert np.allclose(a[fin], b[fin], rtol=1e-11, atol=1e-11 * max(1.0, np.abs(b[fin]).max())), f
+    assert fast.constant == pytest.approx(ref.constant, rel=1e-11)
+    # independent of both: the free response is the model simulated stage by stage under u = t
+    X = prob.simulate(fast.free_u.reshape(prob.N, prob.m))[1:]
+    assert np.allclose(fast.free, X.ravel(), rtol=1e-10, atol=1e-12)
+    # and the lazily formed prediction matrices are the numpy ones
+    assert np.allclose(fast.condensed.Su, ref.condensed.Su, rtol=1e-12, atol=1e-14)
