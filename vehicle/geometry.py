@@ -8,6 +8,8 @@ vector W of the paper (eq. 8 and the concatenated W) is ordered
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 WHEELS = ("fl", "fr", "rl", "rr")
@@ -29,11 +31,14 @@ def lateral_offsets(p) -> dict[str, float]:
     return half
 
 
+@lru_cache(maxsize=64)
 def corner_to_cog_matrix(p) -> np.ndarray:
-    """L_c (3 x 8): stacked corner forces [F_x1, F_y1, ...] to [F_X, F_Y, M_Z] (paper)."""
+    """L_c (3 x 8): stacked corner forces [F_x1, F_y1, ...] to [F_X, F_Y, M_Z] (paper); read-only."""
     a, s = longitudinal_offsets(p), lateral_offsets(p)
     cols = []
     for w in WHEELS:
         cols.append([1.0, 0.0, -s[w]])
         cols.append([0.0, 1.0, a[w]])
-    return np.array(cols).T
+    L = np.array(cols).T.copy()
+    L.setflags(write=False)
+    return L

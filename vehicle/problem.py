@@ -75,6 +75,13 @@ class MPCSettings:
         State constraints used, from ``CONSTRAINTS``.
     friction_circle : bool
         Bound wheel torques by the friction circle (MODEL_NOTES 4).
+    slip_torque_bound : bool
+        With the ``wheel_speed`` constraint: also bound each wheel torque by
+        R_w times the tire force at the slip limit (driving slip lambda_max,
+        braking -lambda_max, at the wheel's current slip angle and load).  The
+        wheel's spin pole is far faster than dt, so a torque the tire cannot
+        balance within the slip band spins or locks the wheel before the next
+        sample; the tire's stiffness linearized at a small slip cannot predict it.
     slack_penalty : float
         Exact-penalty weight rho per unit of violation, relative to each
         constraint's bound (so rho = 1e4 charges 1e4 for violating by the
@@ -99,6 +106,7 @@ class MPCSettings:
     path_model: bool = False
     constraints: tuple = ("rear_slip", "yaw_rate")
     friction_circle: bool = True
+    slip_torque_bound: bool = True
     slack_penalty: float = 1e5
     slack_quadratic: float = 0.01
 
@@ -377,10 +385,10 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             stages.append(_stage_model(p, settings, xs, W0 + G @ u_prev[jj], tire, bank)[1])
     elif mode == "trajectory":
         mode = "paper (first step of trajectory mode)"
-    if all(d is d0 for d in stages):  # read-only views: no copies on the realtime path
-        rep = lambda a: np.broadcast_to(a, (N,) + a.shape)
-        A, B, Ed = rep(d0.Ad), rep(d0.Bd @ G), rep(d0.Ed)
-        Dd, Cphi, Ckap = rep(d0.Dd), rep(d0.Cd_phi), rep(d0.Cd_kappa)
+    time_invariant = len(stages) == 1 or all(d is d0 for d in stages)
+    if time_invariant:  # read-only views: no copies on the realtime path
+        A, B, Ed = _repeat(d0.Ad, N), _repeat(d0.Bd @ G, N), _repeat(d0.Ed, N)
+        Dd, Cphi, Ckap = _repeat(d0.Dd, N), _repeat(d0.Cd_phi, N), _repeat(d0.Cd_kappa, N)
     else:
         A = np.stack([d.Ad for d in stages])
         B = np.stack([d.Bd @ G for d in stages])
@@ -398,6 +406,16 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     # input bounds on increments (paper eq. input constraints, MODEL_NOTES 4)
     lo, hi = np.empty(m), np.empty(m)
     Fz, Fy = op0.tires.F_z, op0.tires.F_y
+    slip_caps = None
+    if settings.slip_torque_bound and "wheel_speed" in settings.constraints and "torque" in "".join(decisions):
+        # the bound must hold through the sample: take it at the state now and at the one the
+        # held actuation leads to (load transfer and slip angle build up within dt)
+        tire_c = tire or _default_tire(p)
+        x1 = d0.Ad @ x0 + d0.Ed @ W0 + d0.Dd + d0.Cd_phi * bank
+        op1 = operating_point(p, plant_state_from_model(p, states, x1, u), W0, tire_c, bank)
+        caps0 = slip_limit_torques(p, tire_c, op0.tires.alpha, Fz)
+        caps1 = slip_limit_torques(p, tire_c, op1.tires.alpha, op1.tires.F_z)
+        slip_caps = (np.minimum(caps0[0], caps1[0]), np.minimum(caps0[1], caps1[1]))
     for i, name in enumerate(decisions):
         kind, wheel = name.split("_", 1)
         if kind == "torque":
@@ -407,6 +425,8 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             if settings.friction_circle:
                 cap = float(friction_circle_torque(p, Fz[k], Fy[k]))
                 lo[i], hi[i] = max(lo[i], -cap - Q0), min(hi[i], cap - Q0)
+            if slip_caps is not None:
+                lo[i], hi[i] = max(lo[i], -slip_caps[1][k] - Q0), min(hi[i], slip_caps[0][k] - Q0)
         else:
             k = 0 if wheel == "front" else WHEELS.index(wheel)
             d0s = W0[2 * k + 1]
@@ -420,8 +440,36 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         u_lb=lo, u_ub=hi, H=st["H"], h_lb=st["h_lb"], h_ub=st["h_ub"], rho=st["rho"], G=G, W0=W0,
         bank=float(bank), kappa=kappa, rho_quadratic=st["rho_quadratic"],
         info={"linearization": mode, "speed": u, "tires": op0.tires,
-              "time_invariant": all(d is d0 for d in stages)},
+              "time_invariant": time_invariant},
     )
+
+
+def slip_limit_torques(p: VehicleParams, tire, alpha, F_z) -> tuple[np.ndarray, np.ndarray]:
+    """(driving, braking) torque magnitudes [N m] per wheel that hold the wheel at the slip limit.
+
+    R_w F_x at the longitudinal slip lambda_max: driving kappa = (R_w w - v)/(R_w w)
+    = lambda_max is sigma = lambda_max/(1 - lambda_max); braking kappa = (R_w w - v)/v
+    = -lambda_max is sigma = -lambda_max (MODEL_NOTES 4's band on w).
+    """
+    lam = p.lambda_max
+    alpha, F_z = np.asarray(alpha, float), np.asarray(F_z, float)
+    fx_drive, _ = tire.forces(alpha, np.full_like(alpha, lam / (1 - lam)), F_z)
+    fx_brake, _ = tire.forces(alpha, np.full_like(alpha, -lam), F_z)
+    return p.R_w * np.abs(fx_drive), p.R_w * np.abs(fx_brake)
+
+
+@lru_cache(maxsize=16)
+def _default_tire(p: VehicleParams):
+    from .tires import make_tire
+    return make_tire(p)
+
+
+def _repeat(a: np.ndarray, N: int) -> np.ndarray:
+    """A read-only (N,) + a.shape view repeating ``a`` (np.broadcast_to, at a fifth of its cost)."""
+    a = np.ascontiguousarray(a)
+    out = np.ndarray((N,) + a.shape, dtype=a.dtype, buffer=a, strides=(0,) + a.strides)
+    out.setflags(write=False)
+    return out
 
 
 def paper_settings(p: VehicleParams, **changes) -> MPCSettings:

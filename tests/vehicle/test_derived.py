@@ -1,6 +1,8 @@
 """Derived quantities against independent statements of the same physics."""
 import math
 
+import numpy as np
+
 import pytest
 
 import vehicle as V
@@ -50,3 +52,25 @@ def test_slip_angles_reduce_to_paper_eq2_at_small_angles(dallara):
     a = {"fl": dallara.l_f, "fr": dallara.l_f, "rl": -dallara.l_r, "rr": -dallara.l_r}
     for w in V.WHEELS:
         assert alpha[w] == pytest.approx(0.01 - (v + a[w] * r) / u, abs=1e-6)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_slip_limit_torque_holds_the_plants_wheels_at_the_slip_limit(sign):
+    # independent of the formula: hold that torque on both rear wheels of the nonlinear plant
+    # (straight, speed held) and let the wheels settle; their slip must be lambda_max
+    from vehicle.problem import slip_limit_torques
+    p = V.load_vehicle("general_ev")
+    tire = V.make_tire(p)
+    plant = V.Plant(p, tire, V.Environment(hold_speed=True))
+    u = 22.0
+    x = plant.state_vector(u=u)
+    Fz = np.array([V.normal_loads(p, 0.0, 0.0)[w] for w in ("fl", "fr", "rl", "rr")])
+    drive, brake = slip_limit_torques(p, tire, np.zeros(4), Fz)
+    W = np.zeros(8)
+    W[4] = W[6] = sign * (drive[2] if sign > 0 else brake[2])
+    for _ in range(200):
+        x = plant.step(x, W, 0.005)
+    names = plant.states
+    Rw = p.R_w * x[names.index("omega_rl")]
+    kappa = (Rw - u) / max(Rw, u)
+    assert kappa == pytest.approx(sign * p.lambda_max, rel=2e-3)

@@ -32,7 +32,7 @@ def operating_point(p: VehicleParams, plant_x: np.ndarray, actuation: np.ndarray
     w = np.asarray(actuation, float)
     if w.shape != (8,) or not np.all(np.isfinite(w)):
         raise ValueError(f"actuation is not finite or not 8 values (order {ACTUATORS}): {w}")
-    if not all(np.isfinite(v) for v in x.values()):
+    if not np.all(np.isfinite(plant_x)):
         raise ValueError(f"plant state is not finite: {x}")
     u = check_speed(x["u"])
     tire = tire or make_tire(p)

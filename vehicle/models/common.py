@@ -14,6 +14,7 @@ f = B1 x + B2 W + D1 and reach the states through F = L_c L_w f.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -33,12 +34,19 @@ ACTUATOR_CONFIGS = {
 
 
 def actuator_matrix(active) -> np.ndarray:
-    """T_w (8 x 8 diagonal 0/1) for a configuration name or a tuple of actuator names."""
+    """T_w (8 x 8 diagonal 0/1, read-only) for a configuration name or a tuple of actuator names."""
     names = ACTUATOR_CONFIGS[active] if isinstance(active, str) else tuple(active)
+    return _actuator_matrix(names)
+
+
+@lru_cache(maxsize=32)
+def _actuator_matrix(names: tuple) -> np.ndarray:
     unknown = set(names) - set(ACTUATORS)
     if unknown:
         raise ValueError(f"unknown actuator(s) {sorted(unknown)}; known: {ACTUATORS}")
-    return np.diag([1.0 if a in names else 0.0 for a in ACTUATORS])
+    T = np.diag([1.0 if a in names else 0.0 for a in ACTUATORS])
+    T.setflags(write=False)
+    return T
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -117,11 +125,17 @@ class LinearModel:
 
 def rotation_blocks(steer: np.ndarray) -> np.ndarray:
     """L_w (8 x 8): blockdiag of 2-D rotations by the operating steer angles."""
+    steer = np.asarray(steer, dtype=float)
+    c, s = np.cos(steer), np.sin(steer)
     L = np.zeros((8, 8))
-    for i, d in enumerate(steer):
-        c, s = np.cos(d), np.sin(d)
-        L[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[c, -s], [s, c]]
+    L[_EVEN, _EVEN] = c
+    L[_EVEN, _ODD] = -s
+    L[_ODD, _EVEN] = s
+    L[_ODD, _ODD] = c
     return L
+
+
+_EVEN, _ODD = np.arange(0, 8, 2), np.arange(1, 8, 2)
 
 
 def lateral_force_map(p, op: OperatingPoint, col_v: int, col_r: int, n: int):

@@ -20,6 +20,8 @@ b_s l_s^2 = 2 c_phi.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from ..geometry import ACTUATORS
@@ -67,24 +69,9 @@ def body_matrices(p: VehicleParams, u: float, variant: str = "corrected"):
     return A_F, B_F, C_phi
 
 
-def linear_model(p: VehicleParams, op: OperatingPoint, actuators="front_steer", variant: str = "corrected",
-                 path: bool = False) -> LinearModel:
-    """Continuous-time (A, E, B, D, C_phi[, C_kappa]) of the VHS vehicle.
-
-    Parameters
-    ----------
-    p : VehicleParams
-        A ``vhs`` vehicle.
-    op : OperatingPoint
-        Speed [m/s], W0 (torques 0), linearized tires.
-    actuators : str or tuple
-        T_w configuration (default ``front_steer``).
-    variant : str
-        ``"corrected"`` or ``"paper"``.
-    path : bool
-        Return the 6-state path-tracking form (e_y, e_psi, ...).
-    """
-    u = op.speed
+@lru_cache(maxsize=256)
+def _body_form(p: VehicleParams, u: float, variant: str, path: bool):
+    """(A_F, B_F, C_phi, C_kappa, states, col_v, col_r) of the 5-state or path form (read-only)."""
     A_F, B_F, C_phi = body_matrices(p, u, variant)
     if path:
         # insert e_psi after e_y: e_y_dot = v_y + u e_psi, e_psi_dot = r - u kappa
@@ -103,9 +90,33 @@ def linear_model(p: VehicleParams, op: OperatingPoint, actuators="front_steer", 
         states, col_v, col_r = PATH_STATES, 2, 3
         A_F, B_F, C_phi = A_struct, B_Fn, C_phin
     else:
-        n = 5
-        C_kappa = np.zeros(n)
+        C_kappa = np.zeros(5)
         states, col_v, col_r = STATES, 1, 2
+    for a in (A_F, B_F, C_phi, C_kappa):
+        a.setflags(write=False)
+    return A_F, B_F, C_phi, C_kappa, states, col_v, col_r
+
+
+def linear_model(p: VehicleParams, op: OperatingPoint, actuators="front_steer", variant: str = "corrected",
+                 path: bool = False) -> LinearModel:
+    """Continuous-time (A, E, B, D, C_phi[, C_kappa]) of the VHS vehicle.
+
+    Parameters
+    ----------
+    p : VehicleParams
+        A ``vhs`` vehicle.
+    op : OperatingPoint
+        Speed [m/s], W0 (torques 0), linearized tires.
+    actuators : str or tuple
+        T_w configuration (default ``front_steer``).
+    variant : str
+        ``"corrected"`` or ``"paper"``.
+    path : bool
+        Return the 6-state path-tracking form (e_y, e_psi, ...).
+    """
+    u = op.speed
+    A_F, B_F, C_phi, C_kappa, states, col_v, col_r = _body_form(p, u, variant, path)
+    n = len(states)
     B1, B2, D1 = lateral_force_map(p, op, col_v=col_v, col_r=col_r, n=n)
     torque_as_force(p, B2)
     to_body = body_force_input(p, op, B_F)
