@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import platform
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pandas as pd
@@ -43,20 +44,34 @@ def _case(vehicle: str, N: int):
     return p, plant, s, x, W0, ref
 
 
+@contextmanager
+def _condensing(backend: str):
+    """``osqp-numpy`` is osqp with the compiled condensing kernel switched off (the same run's A/B)."""
+    from realtime import kernel
+    before = kernel.enabled
+    kernel.enabled = backend != "osqp-numpy"
+    try:
+        yield "osqp" if backend == "osqp-numpy" else backend
+    finally:
+        kernel.enabled = before
+
+
 def time_realtime(vehicle: str, N: int, backend: str, steps: int) -> dict:
     """Closed-loop per-step times [s] and solver statistics of one backend."""
     p, plant, s, x, W, ref = _case(vehicle, N)
-    mpc = RealtimeMPC(p, s, backend=backend, tol=1e-5 if backend == "osqp" else 1e-7)
-    times, iters, bad = [], [], 0
-    for k in range(steps):
-        res = mpc.step(x, W, ref(k))
-        times.append(res.step_time)
-        iters.append(res.iterations)
-        bad += res.status != "optimal"
-        W = res.command
-        x = plant.step(x, W, s.dt)
+    times, iters, bad, rescued = [], [], 0, 0
+    with _condensing(backend) as name:
+        mpc = RealtimeMPC(p, s, backend=name, tol=1e-5 if name == "osqp" else 1e-7)
+        for k in range(steps):
+            res = mpc.step(x, W, ref(k))
+            times.append(res.step_time)
+            iters.append(res.iterations)
+            bad += res.status != "optimal"
+            rescued += "rescued" in res.flags
+            W = res.command
+            x = plant.step(x, W, s.dt)
     return {"times": np.array(times[1:]), "iterations": np.array(iters[1:]), "not_optimal": bad,
-            "setup": times[0]}
+            "setup": times[0], "rescued": rescued}
 
 
 def time_scenario(name: str, backend: str, tol: float | None = None) -> dict:
@@ -65,12 +80,14 @@ def time_scenario(name: str, backend: str, tol: float | None = None) -> dict:
     from .closed_loop import run_closed_loop
     from .controllers import RealtimeController
     sc = load_scenario(name)
-    tol = tol if tol is not None else (1e-5 if backend == "osqp" else 1e-7)
-    ctrl = RealtimeController(sc.vehicle, sc.settings, backend=backend, tol=tol)
-    df = run_closed_loop(sc, ctrl)
+    with _condensing(backend) as name:
+        tol = tol if tol is not None else (1e-5 if name == "osqp" else 1e-7)
+        ctrl = RealtimeController(sc.vehicle, sc.settings, backend=name, tol=tol)
+        df = run_closed_loop(sc, ctrl)
     t = df.step_time.to_numpy()[1:]                     # the first step sets the solver up
     return {"vehicle": f"{sc.vehicle.name} ({name})", "N": sc.settings.N, "times": t,
-            "iterations": df.iterations.to_numpy()[1:], "not_optimal": int((df.status != "optimal").sum())}
+            "iterations": df.iterations.to_numpy()[1:], "not_optimal": int((df.status != "optimal").sum()),
+            "rescued": int(df["flags"].str.contains("rescued").sum())}
 
 
 def time_naive(vehicle: str, N: int, steps: int) -> dict:
@@ -89,12 +106,13 @@ def time_naive(vehicle: str, N: int, steps: int) -> dict:
     return {"times": np.array(times), "not_optimal": bad}
 
 
-def _row(vehicle, N, backend, t, iters=None, bad=0):
+def _row(vehicle, N, backend, t, iters=None, bad=0, rescued=0):
     ms = t * 1e3
     return {"vehicle": vehicle, "N": N, "backend": backend, "steps": len(t),
             "p50_ms": np.median(ms), "p99_ms": np.percentile(ms, 99), "p99.9_ms": np.percentile(ms, 99.9),
             "max_ms": ms.max(), "rate_Hz": 1e3 / np.median(ms),
-            "iters_p50": float(np.median(iters)) if iters is not None else np.nan, "not_optimal": int(bad)}
+            "iters_p50": float(np.median(iters)) if iters is not None else np.nan, "not_optimal": int(bad),
+            "rescued": int(rescued)}
 
 
 def run_bench(vehicles=("dallara_av21", "general_ev"), horizons=(10, 50), backends=BACKENDS, steps: int = 300,
@@ -108,7 +126,7 @@ def run_bench(vehicles=("dallara_av21", "general_ev"), horizons=(10, 50), backen
         base = None
         for b in backends:
             r = time_realtime(v, N, b, steps)
-            rows.append(_row(v, N, b, r["times"], r["iterations"], r["not_optimal"]))
+            rows.append(_row(v, N, b, r["times"], r["iterations"], r["not_optimal"], r["rescued"]))
             if b == "osqp":
                 base = np.median(r["times"])
             done += 1
@@ -145,7 +163,7 @@ def run(args) -> int:
         rows = []
         for i, b in enumerate(args.backend):
             r = time_scenario(args.scenario, b)
-            rows.append(_row(r["vehicle"], r["N"], b, r["times"], r["iterations"], r["not_optimal"]))
+            rows.append(_row(r["vehicle"], r["N"], b, r["times"], r["iterations"], r["not_optimal"], r["rescued"]))
             bar.update(i + 1, len(args.backend), f"{args.scenario} {b}")
         df = pd.DataFrame(rows)
     else:
@@ -153,9 +171,11 @@ def run(args) -> int:
                        progress=bar.update)
     bar.close()
     cols = ["vehicle", "N", "backend", "steps", "p50_ms", "p99_ms", "p99.9_ms", "max_ms", "rate_Hz", "iters_p50",
-            "not_optimal"] + (["speedup_vs_naive"] if "speedup_vs_naive" in df else [])
+            "not_optimal", "rescued"] + (["speedup_vs_naive"] if "speedup_vs_naive" in df else [])
     print(format_frame(df[cols].set_index(["vehicle", "N", "backend"]), digits=4))
+    from realtime import kernel
     print(f"\nmachine: {machine()}; threads: 1 (OMP/OPENBLAS/MKL_NUM_THREADS)")
+    print(f"condensing (osqp rows): {'compiled kernel' if kernel.available() else kernel.status}")
     if args.out:
         df.to_csv(args.out, index=False)
         print(f"wrote {args.out}")

@@ -102,6 +102,20 @@ class OSQPBackend:
         OSQP's Ruiz equilibration passes, redone on every matrix update.  The
         pre-stabilized condensed QP is well conditioned already; two passes
         take as few iterations as ten and cost half as much per update.
+    rescue : str or None
+        Dense active-set backend (``"qpoases"``, through CasADi) that solves
+        the full QP when OSQP does not reach its tolerance on it within
+        ``rescue_after`` iterations; None disables.  The exact-penalty QP of a
+        plan that must violate a constraint prices slack far above the
+        Hessian's scale, and ADMM stalls there (the EV limit case: residuals
+        at 3x the tolerance after 10 000 iterations); an active-set method
+        does not care.  A rescued solution has ``phase == "rescue"`` and the
+        controller flags it.  While rescued plans keep needing slack the
+        rescue goes first.
+    rescue_after : int
+        OSQP iterations on the full QP before the rescue takes over.  The
+        rescue runs only when ``max_iter`` exceeds this (it spends the rest
+        of the iteration budget) and time is left in ``time_limit``.
     """
 
     name = "osqp"
@@ -114,7 +128,8 @@ class OSQPBackend:
 
     def __init__(self, eps_abs: float = 1e-7, eps_rel: float = 1e-7, max_iter: int = 10000,
                  time_limit: float | None = None, polish: bool = True, hard_first: bool = True,
-                 hard_max_iter: int = 400, scaling: int = 2):
+                 hard_max_iter: int = 400, scaling: int = 2, rescue: str | None = "qpoases",
+                 rescue_after: int = 1000):
         self.settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, max_iter=int(max_iter), polishing=polish,
                              polish_refine_iter=5, verbose=False, warm_starting=True, adaptive_rho=True,
                              # OSQP checks convergence every 25 iterations by default; a warm-started
@@ -129,6 +144,13 @@ class OSQPBackend:
         # while plans keep needing slack the full QP goes first (its solver stays warm and its
         # step size adapted); the hard QP is tried again once a plan needs none
         self._needs_slack = False
+        self.rescue = rescue
+        self.rescue_after = int(rescue_after)
+        self._rescuer = None
+        self._rescue_first = False
+
+    def _soft_max_iter(self, max_iter: int) -> int:
+        return min(int(max_iter), self.rescue_after) if self.rescue else int(max_iter)
 
     def update_settings(self, **settings) -> None:
         """Change OSQP settings (e.g. ``max_iter``, ``time_limit``) for the next solves, live solvers included."""
@@ -138,6 +160,8 @@ class OSQPBackend:
                 kw = dict(settings)
                 if hard and "max_iter" in kw:
                     kw["max_iter"] = min(self.hard_max_iter, int(kw["max_iter"]))
+                elif "max_iter" in kw:
+                    kw["max_iter"] = self._soft_max_iter(kw["max_iter"])
                 solver.update_settings(**kw)
 
     def _persistent(self, which, structure, P_pattern, Px, q, A_pattern, Ax, lo, hi, **overrides):
@@ -157,7 +181,7 @@ class OSQPBackend:
                 self._solver, self._structure = solver, structure
         else:
             with silenced_stdout():    # OSQP prints its own errors (e.g. a KKT that is not quasidefinite)
-                solver.update(q=q, l=lo, u=hi, Px=Px, Ax=Ax)
+                _update(solver, q, lo, hi, Px, Ax)
         return solver
 
     def solve(self, qp: CondensedQP, warm_x: np.ndarray | None = None, warm_y: np.ndarray | None = None) -> QPSolution:
@@ -165,6 +189,12 @@ class OSQPBackend:
         st = qp.structure
         spent_iter, spent_time = 0, 0.0
         self.last_hard = None
+        if self._rescue_first and self._may_rescue(0.0):
+            sol = self._solve_rescue(qp, warm_x)
+            if sol.status == "optimal":
+                return sol
+            spent_iter, spent_time = sol.iterations, sol.solve_time
+            self._rescue_first = False
         if self.hard_first and st.c > 0 and not self._needs_slack:
             sol = self._solve_hard(qp, warm_x, warm_y)
             if sol.phase == "hard":
@@ -178,14 +208,37 @@ class OSQPBackend:
         sol = self._solve_soft(qp, warm_x, warm_y)
         sol.iterations += spent_iter
         sol.solve_time += spent_time
+        if sol.status != "optimal" and self._may_rescue(sol.solve_time):
+            rescued = self._solve_rescue(qp, warm_x)
+            rescued.iterations += sol.iterations
+            rescued.solve_time += sol.solve_time
+            if rescued.status == "optimal":
+                return rescued
         if sol.status in ("optimal", "inaccurate"):
             self._needs_slack = bool(sol.slack.max(initial=0.0) > self.SLACK_USED)
+        return sol
+
+    def _may_rescue(self, spent_time: float) -> bool:
+        """The rescue spends what is left of the budget: only with iterations beyond
+        ``rescue_after`` and time left."""
+        return (bool(self.rescue) and self.settings["max_iter"] > self.rescue_after
+                and spent_time < self.settings["time_limit"])
+
+    def _solve_rescue(self, qp: CondensedQP, warm_x) -> QPSolution:
+        """The full QP by the rescue backend; on success the rescue goes first while slack is needed."""
+        if self._rescuer is None:
+            self._rescuer = CasadiConicBackend(self.rescue, max_iter=max(self.settings["max_iter"], 1000))
+        sol = self._rescuer.solve(qp, warm_x=warm_x)
+        sol.phase = "rescue"
+        if sol.status == "optimal":
+            needs = bool(sol.slack.max(initial=0.0) > self.SLACK_USED)
+            self._needs_slack = self._rescue_first = needs
         return sol
 
     def _run(self, solver):
         t0 = time.perf_counter()
         with silenced_stdout():
-            res = solver.solve(raise_error=False)
+            res = _solve(solver)
         return res, time.perf_counter() - t0
 
     def _near_tolerance(self, qp: CondensedQP, z: np.ndarray, y: np.ndarray) -> bool:
@@ -240,7 +293,7 @@ class OSQPBackend:
     def _solve_soft(self, qp: CondensedQP, warm_x, warm_y) -> QPSolution:
         st = qp.structure
         solver = self._persistent("soft", st, st.P_pattern, qp.P_values(), qp.g, st.A_pattern, qp.A_values(),
-                                  qp.lower, qp.upper)
+                                  qp.lower, qp.upper, max_iter=self._soft_max_iter(self.settings["max_iter"]))
         if warm_x is not None:
             solver.warm_start(x=warm_x, y=warm_y)
         else:
@@ -260,7 +313,55 @@ class OSQPBackend:
                           phase="soft")
 
 
+#: OSQP's infinity: bounds beyond it are clipped, as its Python interface does
+OSQP_INFTY = 1e30
+
+
+def _update(solver, q, lo, hi, Px, Ax) -> None:
+    """New vectors and matrix values for a set-up OSQP solver.
+
+    Calls the extension object directly when the interface exposes it (osqp 1.x):
+    the interface's ``update`` also keeps copies for derivatives, which a control
+    step never asks for, and costs as much as OSQP's own vector update.
+    """
+    ext = getattr(solver, "_solver", None)
+    lo = np.maximum(lo, -OSQP_INFTY)
+    hi = np.minimum(hi, OSQP_INFTY)
+    if ext is None or not hasattr(ext, "update_data_vec"):
+        solver.update(q=q, l=lo, u=hi, Px=Px, Ax=Ax)
+        return
+    ext.update_data_vec(q=q, l=lo, u=hi)
+    ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+
+
+def _solve(solver):
+    """Solve and return an object with ``x``, ``y`` and ``info`` (status_val, status, iter)."""
+    ext = getattr(solver, "_solver", None)
+    if ext is None or not hasattr(ext, "solution"):
+        return solver.solve(raise_error=False)
+    ext.solve()
+    sol = ext.solution
+    return _Result(sol.x, sol.y, ext.info)
+
+
+class _Result:
+    __slots__ = ("x", "y", "info")
+
+    def __init__(self, x, y, info):
+        self.x, self.y, self.info = x, y, info
+
+
+_STATUS = None
+
+
 def _osqp_status(val) -> str:
+    global _STATUS
+    if _STATUS is None:
+        _STATUS = _status_map()
+    return _STATUS.get(val, "error")
+
+
+def _status_map() -> dict:
     from osqp import SolverStatus as S
     mapping = {
         S.OSQP_SOLVED: "optimal",
@@ -272,7 +373,7 @@ def _osqp_status(val) -> str:
         S.OSQP_MAX_ITER_REACHED: "max_iter",
         S.OSQP_TIME_LIMIT_REACHED: "time_limit",
     }
-    return mapping.get(val, "error")
+    return mapping
 
 
 class CasadiConicBackend:

@@ -46,7 +46,8 @@ class StepResult:
         ``time_limit``, ``error``).
     flags : tuple of str
         ``slack`` (a state constraint had to be violated), ``inaccurate``,
-        ``fallback`` (shifted previous plan applied).
+        ``fallback`` (shifted previous plan applied), ``rescued`` (OSQP missed its
+        tolerance and the rescue backend solved the QP; see :class:`realtime.backends.OSQPBackend`).
     iterations : int
     solve_time : float
         Solver time [s].
@@ -146,7 +147,7 @@ class RealtimeMPC:
                 warm_y = shift_duals(qp.structure, prev.y)
         sol = self.backend.solve(qp, warm_x=warm, warm_y=warm_y)
         t3 = time.perf_counter()
-        flags = []
+        flags = ["rescued"] if sol.phase == "rescue" else []
         if sol.status == "optimal" or sol.status == "inaccurate":
             if sol.status == "inaccurate":
                 flags.append("inaccurate")

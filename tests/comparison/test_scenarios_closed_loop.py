@@ -198,12 +198,17 @@ def test_solve_passes_ipopt_options(capsys):
 def test_ev_asking_for_too_much_yaw_settles_on_the_rear_slip_bound():
     from comparison.metrics import trajectory_metrics
     sc = load_scenario("ev_torque_vectoring_limit")
-    df = run_closed_loop(sc, "realtime-qpoases", steps=150)
+    df = run_closed_loop(sc, "realtime", steps=150)            # OSQP, rescued where it stalls
     m = trajectory_metrics(df, sc)
     assert m["binding_constraint"] == "rear_slip" and m["not_optimal"] == 0
     assert df.r.iloc[-1] < 0.8 * df.r_d.iloc[-1]                  # it does not get the yaw it asked for
     # the bound holds on the plant up to the linear model's mismatch (under 1 % of it)
     assert m["worst_rear_slip"] < 0.01 * sc.vehicle.alpha_max
     assert m["max_abs_RI"] <= sc.vehicle.RI_max
-    # (the braked inner rear wheel's slip overshoots lambda_max = 0.1 to 0.124 while the yaw builds
-    # up, 0.7-1.2 s: the held linearization misses its longitudinal force saturating; README)
+    # the wheel-slip limit holds on the plant: longitudinal slip (R w - v)/max(R w, v) at each
+    # wheel centre (v = u - s r; the rear wheels do not steer) within lambda_max
+    p = sc.vehicle
+    for w, s in (("rl", p.t_r / 2), ("rr", -p.t_r / 2)):
+        v, Rw = df.u - s * df.r, p.R_w * df[f"omega_{w}"]
+        assert ((Rw - v) / np.maximum(Rw, v)).abs().max() <= p.lambda_max, w
+    assert df["flags"].str.contains("rescued").any()              # OSQP alone stalls on these QPs
