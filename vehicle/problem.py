@@ -25,8 +25,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from .derived import (check_speed, friction_circle_torque, rollover_coefficients, wheel_speed_bounds,
-                      yaw_rate_bound)
+from .derived import (check_speed, friction_circle_torque, normal_loads, rollover_coefficients, slip_angles,
+                      wheel_speed_bounds, yaw_rate_bound)
 from .discretize import METHODS, discretize
 from .geometry import ACTUATORS, WHEELS
 from .models import VARIANTS, ACTUATOR_CONFIGS, linear_model, model_state, operating_point
@@ -410,12 +410,15 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     if settings.slip_torque_bound and "wheel_speed" in settings.constraints and "torque" in "".join(decisions):
         # the bound must hold through the sample: take it at the state now and at the one the
         # held actuation leads to (load transfer and slip angle build up within dt)
-        tire_c = tire or _default_tire(p)
-        x1 = d0.Ad @ x0 + d0.Ed @ W0 + d0.Dd + d0.Cd_phi * bank
-        op1 = operating_point(p, plant_state_from_model(p, states, x1, u), W0, tire_c, bank)
-        caps0 = slip_limit_torques(p, tire_c, op0.tires.alpha, Fz)
-        caps1 = slip_limit_torques(p, tire_c, op1.tires.alpha, op1.tires.F_z)
-        slip_caps = (np.minimum(caps0[0], caps1[0]), np.minimum(caps0[1], caps1[1]))
+        x1 = dict(zip(states, d0.Ad @ x0 + d0.Ed @ W0 + d0.Dd + d0.Cd_phi * bank))
+        roll = vhs.ROLL_SIGN if p.model == "vhs" else 1.0
+        steer = dict(zip(WHEELS, W0[1::2]))
+        a1 = slip_angles(p, u, x1["v_y"], x1["r"], steer)
+        f1 = normal_loads(p, roll * x1["phi"], roll * x1["phi_dot"], bank)
+        drive, brake = slip_limit_torques(p, tire or _default_tire(p),
+                                          np.concatenate([op0.tires.alpha, [a1[w] for w in WHEELS]]),
+                                          np.concatenate([Fz, [f1[w] for w in WHEELS]]))
+        slip_caps = (np.minimum(drive[:4], drive[4:]), np.minimum(brake[:4], brake[4:]))
     for i, name in enumerate(decisions):
         kind, wheel = name.split("_", 1)
         if kind == "torque":
@@ -453,9 +456,11 @@ def slip_limit_torques(p: VehicleParams, tire, alpha, F_z) -> tuple[np.ndarray, 
     """
     lam = p.lambda_max
     alpha, F_z = np.asarray(alpha, float), np.asarray(F_z, float)
-    fx_drive, _ = tire.forces(alpha, np.full_like(alpha, lam / (1 - lam)), F_z)
-    fx_brake, _ = tire.forces(alpha, np.full_like(alpha, -lam), F_z)
-    return p.R_w * np.abs(fx_drive), p.R_w * np.abs(fx_brake)
+    k = alpha.size
+    sigma = np.concatenate([np.full(k, lam / (1 - lam)), np.full(k, -lam)])
+    fx, _ = tire.forces(np.tile(alpha.ravel(), 2), sigma, np.tile(F_z.ravel(), 2))   # one call, both sides
+    fx = p.R_w * np.abs(fx)
+    return fx[:k].reshape(alpha.shape), fx[k:].reshape(alpha.shape)
 
 
 @lru_cache(maxsize=16)
