@@ -94,6 +94,13 @@ class OSQPBackend:
         Wall-time budget per solve [s] (None: unlimited).
     polish : bool
         Run OSQP's solution polishing (exact active set when it succeeds).
+    unconstrained_first : bool
+        Before OSQP, solve the QP without its inequality rows (one Cholesky
+        solve of the dense Hessian) and keep that point when it meets every
+        row exactly: it then is the optimum, with all multipliers zero, and
+        OSQP is neither updated nor run on that step (``phase ==
+        "unconstrained"``).  On the Dallara lane change most steps end with no
+        constraint active.
     hard_first : bool
         Try the slack-free QP first (default); false always solves the full QP.
     hard_max_iter : int
@@ -128,6 +135,7 @@ class OSQPBackend:
 
     def __init__(self, eps_abs: float = 1e-7, eps_rel: float = 1e-7, max_iter: int = 10000,
                  time_limit: float | None = None, polish: bool = True, hard_first: bool = True,
+                 unconstrained_first: bool = True,
                  hard_max_iter: int = 400, scaling: int = 2, rescue: str | None = "qpoases",
                  rescue_after: int = 1000):
         self.settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, max_iter=int(max_iter), polishing=polish,
@@ -137,6 +145,7 @@ class OSQPBackend:
                              check_termination=5, scaling=int(scaling),
                              time_limit=float(time_limit) if time_limit else 1e10)
         self.hard_first = hard_first
+        self.unconstrained_first = unconstrained_first
         self.hard_max_iter = int(hard_max_iter)
         self._solver = self._structure = None
         self._hard = self._hard_structure = None
@@ -189,6 +198,10 @@ class OSQPBackend:
         st = qp.structure
         spent_iter, spent_time = 0, 0.0
         self.last_hard = None
+        if self.unconstrained_first and not self._needs_slack:
+            sol = _solve_unconstrained(qp)
+            if sol is not None:
+                return sol
         if self._rescue_first and self._may_rescue(0.0):
             sol = self._solve_rescue(qp, warm_x)
             if sol.status == "optimal":
@@ -311,6 +324,45 @@ class OSQPBackend:
         return QPSolution(u=u, slack=s, status=status, raw_status=str(info.status), iterations=int(info.iter),
                           solve_time=wall, objective=qp.objective(z), z=z, y=np.asarray(res.y, dtype=float),
                           phase="soft")
+
+
+def _solve_unconstrained(qp: CondensedQP) -> QPSolution | None:
+    """The minimizer of the QP's cost alone, when it meets every row of the slack-free QP exactly.
+
+    With no slack (s = 0) and every inequality inactive or just met, zero
+    multipliers satisfy the KKT conditions of the convex QP: the point is
+    its optimum, exact up to the Cholesky solve.  None when a row is violated.
+    """
+    global _POTRF, _POTRS
+    if _POTRF is None:
+        from scipy.linalg import get_lapack_funcs
+        _POTRF, _POTRS = get_lapack_funcs(("potrf", "potrs"), dtype=np.float64)
+    t0 = time.perf_counter()
+    st = qp.structure
+    nu, nc = st.N * st.m, st.N * st.c
+    L, info = _POTRF(qp.Hvv, lower=1)
+    if info != 0:
+        return None
+    v, info = _POTRS(L, -qp.g[:nu], lower=1)
+    if info != 0 or not np.all(np.isfinite(v)):
+        return None
+    lo, hi = qp.lower, qp.upper
+    u_rows = qp.Tv @ v
+    if np.any(u_rows < lo[:nu]) or np.any(u_rows > hi[:nu]):
+        return None
+    h_rows = qp.HSu @ v
+    if np.any(h_rows > hi[nu:nu + nc]) or np.any(h_rows < lo[nu + nc:nu + 2 * nc]):
+        return None
+    z = np.concatenate([v, np.zeros(nc)])
+    u, s = unpack(qp, z)
+    y = np.zeros(st.n_rows)
+    y[nu + 2 * nc:] = -qp.g[nu:]           # the s >= 0 rows carry the slack prices (rho - |y_h| = rho)
+    return QPSolution(u=u, slack=s, status="optimal", raw_status="unconstrained optimum meets every row",
+                      iterations=0, solve_time=time.perf_counter() - t0, objective=qp.objective(z), z=z, y=y,
+                      phase="unconstrained")
+
+
+_POTRF = _POTRS = None
 
 
 #: OSQP's infinity: bounds beyond it are clipped, as its Python interface does

@@ -20,6 +20,7 @@ import numpy as np
 from vehicle.problem import MPCProblem, MPCSettings, build_problem
 from vehicle.tires import make_tire
 
+from . import kernel
 from .backends import make_backend
 from .qp import QPSolution, build_qp, shift_duals, stabilizing_gain, to_decisions
 
@@ -131,7 +132,8 @@ class RealtimeMPC:
         t0 = time.perf_counter()
         prev_plan = None if self._prev is None else (self._prev.plan_x, self._prev.plan_u)
         problem = build_problem(self.params, self.settings, plant_x, W0, x_ref, tire=self.tire, bank=bank,
-                                kappa=kappa, y_ref=y_ref, psi_ref=psi_ref, previous_plan=prev_plan)
+                                kappa=kappa, y_ref=y_ref, psi_ref=psi_ref, previous_plan=prev_plan,
+                                zoh=kernel.zoh if kernel.enabled and kernel.available() else None)
         t1 = time.perf_counter()
         if self._K is None or self.refresh_gain:
             self._K = stabilizing_gain(problem)

@@ -14,6 +14,7 @@
  *
  * All matrices are row major.  Returns 0, or -1 when out of memory.
  */
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -175,5 +176,54 @@ int latstab_condense_lti(
         }
     }
     free(buf);
+    return 0;
+}
+
+/* Zero-order-hold discretization of x' = A x + G w: Ad = e^{A dt}, Gam = int_0^dt e^{A s} ds
+ * (so Gd = Gam G), by scaling and squaring a Taylor series of F(X) = sum_k X^k / (k+1)!.
+ * With X = A h, h = dt / 2^s and ||X||_1 <= 1/2, 13 terms leave a truncation below 1e-15.
+ * Squaring works on the n x n blocks of exp([[A, I], [0, 0]] t): E_{2h} = E_h^2,
+ * Gam_{2h} = (I + E_h) Gam_h, a quarter of the work of squaring the 2n augmented matrix.
+ * Returns 0, or -1 when out of memory or dt, A are not finite. */
+int latstab_zoh(int n, const double *A, double dt, double *Ad, double *Gam) {
+    size_t nn = (size_t)n * n;
+    double norm = 0.0;
+    for (int j = 0; j < n; ++j) {
+        double col = 0.0;
+        for (int i = 0; i < n; ++i) {
+            double a = A[i * n + j];
+            if (!isfinite(a)) return -1;
+            col += fabs(a);
+        }
+        if (col > norm) norm = col;
+    }
+    norm *= dt;
+    if (!isfinite(norm) || !(dt > 0) || !isfinite(dt)) return -1;
+    int s = 0;
+    double h = dt;
+    while (norm > 0.5 && s < 200) { norm *= 0.5; h *= 0.5; ++s; }
+    double *X = malloc(sizeof(double) * 3 * nn);
+    if (!X) return -1;
+    double *T = X + nn, *W = T + nn;
+    for (size_t i = 0; i < nn; ++i) X[i] = A[i] * h;
+    /* Horner: T = I + X T / j for j = 14 .. 2, from T = I */
+    memset(T, 0, sizeof(double) * nn);
+    for (int i = 0; i < n; ++i) T[i * n + i] = 1.0;
+    for (int j = 14; j >= 2; --j) {
+        ab(n, n, n, X, T, W);
+        for (size_t i = 0; i < nn; ++i) T[i] = W[i] / j;
+        for (int i = 0; i < n; ++i) T[i * n + i] += 1.0;
+    }
+    /* E_h = I + X F, Gam_h = h F */
+    ab(n, n, n, X, T, Ad);
+    for (int i = 0; i < n; ++i) Ad[i * n + i] += 1.0;
+    for (size_t i = 0; i < nn; ++i) Gam[i] = h * T[i];
+    for (int k = 0; k < s; ++k) {
+        ab(n, n, n, Ad, Gam, W);                  /* E Gam */
+        for (size_t i = 0; i < nn; ++i) Gam[i] += W[i];
+        ab(n, n, n, Ad, Ad, W);                   /* E^2 */
+        memcpy(Ad, W, sizeof(double) * nn);
+    }
+    free(X);
     return 0;
 }

@@ -27,6 +27,8 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 SOURCE = Path(__file__).with_name("kernel.c")
 #: set to "0" to keep the numpy path
 ENV_SWITCH = "LATSTAB_KERNEL"
@@ -35,6 +37,7 @@ ENV_SWITCH = "LATSTAB_KERNEL"
 enabled = True
 
 _LIB = None
+_ZOH = None
 _TRIED = False
 #: why the kernel is or is not in use (for ``latstab bench`` and error reports)
 status = "not loaded yet"
@@ -71,7 +74,7 @@ def _build(target: Path) -> None:
 
 
 def _load():
-    global _LIB, _TRIED, status
+    global _LIB, _ZOH, _TRIED, status
     _TRIED = True
     if os.environ.get(ENV_SWITCH, "1") == "0":
         status = f"disabled by {ENV_SWITCH}=0"
@@ -88,7 +91,10 @@ def _load():
     fn = lib.latstab_condense_lti
     fn.restype = ctypes.c_int
     fn.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 25
-    _LIB = fn
+    z = lib.latstab_zoh
+    z.restype = ctypes.c_int
+    z.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p, ctypes.c_void_p]
+    _LIB, _ZOH = fn, z
     status = f"compiled ({target})"
     return fn
 
@@ -98,6 +104,22 @@ def available() -> bool:
     if not _TRIED:
         _load()
     return _LIB is not None
+
+
+def zoh(A, dt: float):
+    """(Ad, Gam): e^{A dt} and its integral over one sample, so that Gd = Gam G (compiled; see kernel.c).
+
+    The hook :func:`vehicle.discretize.discretize` accepts as ``zoh``; it agrees with
+    scipy's expm of the augmented matrix to about 1e-13 (tests/realtime).
+    """
+    if not available():
+        raise RuntimeError(f"the compiled kernel is not available: {status}")
+    A = np.ascontiguousarray(A, dtype=float)
+    n = A.shape[0]
+    out = np.empty((2, n, n))
+    if _ZOH(n, A.ctypes.data, float(dt), out.ctypes.data, out.ctypes.data + 8 * n * n) != 0:
+        raise ValueError(f"ZOH discretization failed (dt = {dt!r}, A finite: {bool(np.all(np.isfinite(A)))})")
+    return out[0], out[1]
 
 
 def condense_lti(N, n, m, c, arrays_in, arrays_out) -> None:

@@ -316,35 +316,68 @@ def _bound_templates(N: int, m: int, c: int) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+@lru_cache(maxsize=32)
+def _kernel_layout(N: int, n: int, m: int, c: int):
+    """Offsets (in doubles) of the kernel's inputs and outputs in one buffer each, and the fixed output parts."""
+    nu, nc = N * m, N * c
+    ins = (("A", n * n), ("B", n * m), ("K", m * n), ("aff", N * n), ("x0", n), ("xref", N * n), ("Q", n * n),
+           ("P", n * n), ("R", m * m), ("H", c * n), ("hlb", c), ("hub", c), ("ulb", m), ("uub", m))
+    outs = (("Hvv", nu * nu), ("Tv", nu * nu), ("HSu", nc * nu), ("e", N * n), ("t", N * m), ("const", 1),
+            ("g", nu + nc), ("lo", nu + 3 * nc), ("hi", nu + 3 * nc))
+    def offsets(items):
+        out, at = {}, 0
+        for name, size in items:
+            out[name] = (at, at + size)
+            at += size
+        return out, at
+    (i_off, i_size), (o_off, o_size) = offsets(ins), offsets(outs)
+    template = np.zeros(o_size)                     # the output parts the kernel does not write
+    lo_t, hi_t = _bound_templates(N, m, c)
+    template[slice(*o_off["lo"])] = lo_t
+    template[slice(*o_off["hi"])] = hi_t
+    template.setflags(write=False)
+    return i_off, i_size, o_off, template
+
+
 def _build_qp_kernel(problem, K) -> CondensedQP:
-    """:func:`build_qp` of a time-invariant problem by one call of the compiled kernel."""
+    """:func:`build_qp` of a time-invariant problem by one call of the compiled kernel.
+
+    Inputs are packed into one buffer and outputs come back as views of another,
+    so the foreign call costs two address lookups instead of twenty-five.
+    """
     N, n, m = problem.N, problem.n, problem.m
     c = len(problem.constraint_names)
     st = structure(N, m, c)
     nu, nc = N * m, N * c
-    f64 = lambda a: np.ascontiguousarray(a, dtype=float)
-    Kc = np.zeros((m, n)) if K is None else f64(K)
+    i_off, i_size, o_off, template = _kernel_layout(N, n, m, c)
+    buf = np.empty(i_size)
+    put = lambda name, value: buf.__setitem__(slice(*i_off[name]), np.ravel(value))
+    put("A", problem.A[0])
+    put("B", problem.B[0])
+    if K is None:
+        buf[slice(*i_off["K"])] = 0.0
+    else:
+        put("K", K)
     base = problem.Ed[0] @ problem.W0 + problem.Dd[0] + problem.Cphi[0] * problem.bank
-    aff = base + np.multiply.outer(problem.kappa, problem.Ckap[0])
-    Hvv = np.empty((nu, nu))
-    Tv = np.empty((nu, nu))
-    HSu = np.empty((nc, nu))
-    e = np.empty(N * n)
-    t = np.empty(N * m)
-    g = np.empty(st.n_z)
+    buf[slice(*i_off["aff"])].reshape(N, n)[:] = base + np.multiply.outer(problem.kappa, problem.Ckap[0])
+    for name, value in (("x0", problem.x0), ("xref", problem.x_ref), ("Q", problem.Q), ("P", problem.P),
+                        ("R", problem.R), ("H", problem.H), ("hlb", problem.h_lb), ("hub", problem.h_ub),
+                        ("ulb", problem.u_lb), ("uub", problem.u_ub)):
+        put(name, value)
+    out = template.copy()
+    g = out[slice(*o_off["g"])]
     g[nu:].reshape(N, c)[:] = problem.rho
-    lo_t, hi_t = _bound_templates(N, m, c)
-    lo, hi = lo_t.copy(), hi_t.copy()
-    constant = np.empty(1)
-    pl, ph = lo.ctypes.data, hi.ctypes.data
+    pi, po = buf.ctypes.data, out.ctypes.data
+    at = lambda off, name, shift=0: off + 8 * (i_off[name][0] if off == pi else o_off[name][0] + shift)
     kernel.condense_lti(
         N, n, m, c,
-        (f64(problem.A[0]), f64(problem.B[0]), Kc, aff, f64(problem.x0), f64(problem.x_ref), f64(problem.Q),
-         f64(problem.P), f64(problem.R), f64(problem.H), f64(problem.h_lb), f64(problem.h_ub), f64(problem.u_lb),
-         f64(problem.u_ub)),
-        (Hvv, g, Tv, HSu, e, t, pl, ph, pl + 8 * (nu + nc), ph + 8 * nu, constant))
+        tuple(at(pi, k) for k in ("A", "B", "K", "aff", "x0", "xref", "Q", "P", "R", "H", "hlb", "hub", "ulb", "uub")),
+        (at(po, "Hvv"), at(po, "g"), at(po, "Tv"), at(po, "HSu"), at(po, "e"), at(po, "t"), at(po, "lo"),
+         at(po, "hi"), at(po, "lo", nu + nc), at(po, "hi", nu), at(po, "const")))
+    view = lambda name, *shape: out[slice(*o_off[name])].reshape(*shape) if shape else out[slice(*o_off[name])]
     Hss = 2 * np.tile(problem.rho_quadratic, N) if problem.rho_quadratic is not None else np.zeros(nc)
-    return CondensedQP(st, Hvv, Hss, g, Tv, HSu, lo, hi, float(constant[0]), None, e, t, source=(problem, K))
+    return CondensedQP(st, view("Hvv", nu, nu), Hss, g, view("Tv", nu, nu), view("HSu", nc, nu), view("lo"),
+                       view("hi"), float(out[o_off["const"][0]]), None, view("e"), view("t"), source=(problem, K))
 
 
 def _diag_or_none(M: np.ndarray):

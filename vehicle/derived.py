@@ -6,6 +6,7 @@ math-ops namespace where it touches a state, so the NMPC can reuse it.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -85,6 +86,39 @@ def slip_ratios(p: VehicleParams, u, v_y, r, steer: dict, omega: dict, ops: Math
         v_wx = (u - s[w] * r) * ops.cos(steer[w]) + (v_y + a[w] * r) * ops.sin(steer[w])
         out[w] = (p.R_w * omega[w] - v_wx) / v_wx
     return out
+
+
+@lru_cache(maxsize=64)
+def _corners(p: VehicleParams) -> tuple[np.ndarray, ...]:
+    """(a_i, s_i, side_i, axle share_i) per wheel in WHEELS order, read-only."""
+    a, s = longitudinal_offsets(p), lateral_offsets(p)
+    l = p.wheelbase
+    arrays = (np.array([a[w] for w in WHEELS]), np.array([s[w] for w in WHEELS]),
+              np.array([-0.5 if w in LEFT else 0.5 for w in WHEELS]),
+              np.array([p.l_r / l if w[0] == "f" else p.l_f / l for w in WHEELS]))
+    for x in arrays:
+        x.setflags(write=False)
+    return arrays
+
+
+def wheel_slips(p: VehicleParams, u, v_y, r, steer, omega=None):
+    """(alpha, sigma) arrays (..., 4) in WHEELS order: :func:`slip_angles` and :func:`slip_ratios`
+    on numpy arrays, broadcast over leading axes of v_y, r (sigma None without ``omega``)."""
+    a, s, _, _ = _corners(p)
+    v_y, r = np.asarray(v_y, float)[..., None], np.asarray(r, float)[..., None]
+    steer = np.asarray(steer, float)
+    alpha = steer - np.arctan((v_y + a * r) / (u - s * r))
+    if omega is None:
+        return alpha, None
+    v_wx = (u - s * r) * np.cos(steer) + (v_y + a * r) * np.sin(steer)
+    return alpha, (p.R_w * np.asarray(omega, float) - v_wx) / v_wx
+
+
+def wheel_loads(p: VehicleParams, phi, phi_dot, bank: float = 0.0) -> np.ndarray:
+    """:func:`normal_loads` as an array (..., 4) in WHEELS order, broadcast over phi, phi_dot."""
+    _, _, side, share = _corners(p)
+    transfer = p.m * GRAVITY * rollover_index(p, np.asarray(phi, float), np.asarray(phi_dot, float))[..., None]
+    return p.m * GRAVITY * math.cos(bank) * share / 2 + side * share * transfer
 
 
 def desired_yaw_rate(p: VehicleParams, u: float, delta_d: float) -> float:

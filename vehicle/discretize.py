@@ -57,8 +57,13 @@ class DiscreteModel:
         return self.Ad @ x + self.Bd @ U + self.affine(W0, bank, kappa)
 
 
-def discretize(model: LinearModel, dt: float, method: str = "zoh") -> DiscreteModel:
-    """Discretize ``model`` with sample time ``dt`` [s] by ``"zoh"`` or ``"euler"``."""
+def discretize(model: LinearModel, dt: float, method: str = "zoh", zoh=None) -> DiscreteModel:
+    """Discretize ``model`` with sample time ``dt`` [s] by ``"zoh"`` or ``"euler"``.
+
+    ``zoh``: optional callable (A, dt) -> (e^{A dt}, int_0^dt e^{A s} ds) used for
+    ``"zoh"`` instead of the augmented matrix exponential (the realtime
+    controller passes its compiled one, :func:`realtime.kernel.zoh`).
+    """
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
     if method not in METHODS:
@@ -66,7 +71,10 @@ def discretize(model: LinearModel, dt: float, method: str = "zoh") -> DiscreteMo
     n = model.A.shape[0]
     cols = [model.E, model.D[:, None], model.C_phi[:, None], model.C_kappa[:, None]]
     G = np.hstack(cols)
-    if method == "zoh":
+    if method == "zoh" and zoh is not None:
+        Ad, Gam = zoh(model.A, dt)
+        Gd = Gam @ G
+    elif method == "zoh":
         # expm([[A, G], [0, 0]] dt) = [[Ad, Gam G], [0, I]], Gam = int_0^dt e^(A s) ds: with more
         # held columns than states, exponentiate [[A, I], [0, 0]] (2n square) for Gam and multiply
         m = G.shape[1]

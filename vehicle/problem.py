@@ -25,7 +25,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from .derived import (check_speed, friction_circle_torque, normal_loads, rollover_coefficients, slip_angles,
+from .derived import (check_speed, friction_circle_torque, rollover_coefficients, wheel_loads, wheel_slips,
                       wheel_speed_bounds, yaw_rate_bound)
 from .discretize import METHODS, discretize
 from .geometry import ACTUATORS, WHEELS
@@ -323,16 +323,16 @@ def _static(p: VehicleParams, settings: MPCSettings, states: tuple, u: float) ->
     return out
 
 
-def _stage_model(p, settings, x_plant, W, tire, bank):
+def _stage_model(p, settings, x_plant, W, tire, bank, zoh=None):
     op = operating_point(p, x_plant, W, tire, bank)
     lm = linear_model(p, op, actuators=settings.actuators, variant=settings.variant, path=settings.path_model)
-    return op, discretize(lm, settings.dt, settings.discretization)
+    return op, discretize(lm, settings.dt, settings.discretization, zoh=zoh)
 
 
 def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, W0: np.ndarray,
                   x_ref: np.ndarray, *, tire=None, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
-                  psi_ref: float = 0.0, previous_plan: tuple | None = None, measured_x: np.ndarray | None = None
-                  ) -> MPCProblem:
+                  psi_ref: float = 0.0, previous_plan: tuple | None = None, measured_x: np.ndarray | None = None,
+                  zoh=None) -> MPCProblem:
     """Build one step's MPC problem from the (measured) plant state.
 
     Parameters
@@ -359,6 +359,9 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         Previous step's predicted model states (N+1, n) and decisions (N, m);
         required for ``linearization="trajectory"`` (the first step falls back
         to the paper mode).
+    zoh : callable, optional
+        Exact ZOH (A, dt) -> (Ad, Gam) replacing scipy's augmented expm (see
+        :func:`vehicle.discretize.discretize`).
     """
     plant_x = np.asarray(plant_x, float)
     W0 = np.asarray(W0, float)
@@ -367,7 +370,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     names = plant_states(p)
     u = check_speed(plant_x[names.index("u")])
     N = settings.N
-    op0, d0 = _stage_model(p, settings, plant_x, W0, tire, bank)
+    op0, d0 = _stage_model(p, settings, plant_x, W0, tire, bank, zoh)
     states = d0.states
     n = len(states)
     st = _static(p, settings, states, u)
@@ -382,7 +385,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             # stage j of this horizon is stage j+1 of the previous one
             jj = min(j + 1, N - 1)
             xs = plant_state_from_model(p, states, X_prev[min(j + 1, N)], u)
-            stages.append(_stage_model(p, settings, xs, W0 + G @ u_prev[jj], tire, bank)[1])
+            stages.append(_stage_model(p, settings, xs, W0 + G @ u_prev[jj], tire, bank, zoh)[1])
     elif mode == "trajectory":
         mode = "paper (first step of trajectory mode)"
     time_invariant = len(stages) == 1 or all(d is d0 for d in stages)
@@ -397,7 +400,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         Cphi = np.stack([d.Cd_phi for d in stages])
         Ckap = np.stack([d.Cd_kappa for d in stages])
     x_ref = np.asarray(x_ref, float)
-    x_ref = np.broadcast_to(x_ref, (N, n)).copy() if x_ref.ndim == 1 else x_ref
+    x_ref = np.tile(x_ref, (N, 1)) if x_ref.ndim == 1 and x_ref.shape == (n,) else x_ref
     if x_ref.shape != (N, n) or not np.all(np.isfinite(x_ref)):
         raise ValueError(f"x_ref must be finite with shape ({n},) or ({N}, {n}), got {x_ref.shape}")
     Q, R, P = st["Q"], st["R"], st["P"]
@@ -412,21 +415,20 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         # held actuation leads to (load transfer and slip angle build up within dt)
         x1 = dict(zip(states, d0.Ad @ x0 + d0.Ed @ W0 + d0.Dd + d0.Cd_phi * bank))
         roll = vhs.ROLL_SIGN if p.model == "vhs" else 1.0
-        steer = dict(zip(WHEELS, W0[1::2]))
-        a1 = slip_angles(p, u, x1["v_y"], x1["r"], steer)
-        f1 = normal_loads(p, roll * x1["phi"], roll * x1["phi_dot"], bank)
-        drive, brake = slip_limit_torques(p, tire or _default_tire(p),
-                                          np.concatenate([op0.tires.alpha, [a1[w] for w in WHEELS]]),
-                                          np.concatenate([Fz, [f1[w] for w in WHEELS]]))
+        a1 = wheel_slips(p, u, x1["v_y"], x1["r"], W0[1::2])[0]
+        f1 = wheel_loads(p, roll * x1["phi"], roll * x1["phi_dot"], bank)
+        drive, brake = slip_limit_torques(p, tire or _default_tire(p), np.concatenate([op0.tires.alpha, a1]),
+                                          np.concatenate([Fz, f1]))
         slip_caps = (np.minimum(drive[:4], drive[4:]), np.minimum(brake[:4], brake[4:]))
+    circle = friction_circle_torque(p, Fz, Fy).tolist() if settings.friction_circle else None
     for i, name in enumerate(decisions):
         kind, wheel = name.split("_", 1)
         if kind == "torque":
             k = WHEELS.index(wheel)
             Q0 = W0[2 * k]
             lo[i], hi[i] = p.Q_min - Q0, p.Q_max - Q0
-            if settings.friction_circle:
-                cap = float(friction_circle_torque(p, Fz[k], Fy[k]))
+            if circle is not None:
+                cap = circle[k]
                 lo[i], hi[i] = max(lo[i], -cap - Q0), min(hi[i], cap - Q0)
             if slip_caps is not None:
                 lo[i], hi[i] = max(lo[i], -slip_caps[1][k] - Q0), min(hi[i], slip_caps[0][k] - Q0)
@@ -436,7 +438,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             lo[i], hi[i] = -p.delta_max - d0s, p.delta_max - d0s
         if lo[i] > hi[i]:
             raise SettingsError(f"input bounds of {name} are empty: [{lo[i]:.6g}, {hi[i]:.6g}] about W0")
-    kappa = np.broadcast_to(np.asarray(kappa, float), (N,)).copy()
+    kappa = np.full(N, float(kappa)) if np.ndim(kappa) == 0 else np.broadcast_to(np.asarray(kappa, float), (N,)).copy()
     return MPCProblem(
         states=states, decisions=decisions, constraint_names=st["names"], N=N, dt=settings.dt,
         A=A, B=B, Ed=Ed, Dd=Dd, Cphi=Cphi, Ckap=Ckap, x0=x0, x_ref=x_ref, Q=Q, R=R, P=P,

@@ -137,3 +137,28 @@ def test_compiled_kernel_builds_the_numpy_qp(name, changes, prestab):
     assert np.allclose(fast.free, X.ravel(), rtol=1e-10, atol=1e-12)
     # and the lazily formed prediction matrices are the numpy ones
     assert np.allclose(fast.condensed.Su, ref.condensed.Su, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("name", ["general_ev", "dallara_av21"])
+def test_compiled_zoh_equals_the_augmented_matrix_exponential(name):
+    from scipy.linalg import expm
+    from realtime import kernel
+    if not kernel.available():
+        pytest.skip(f"no compiled kernel: {kernel.status}")
+    _, prob = _problem(name)
+    lm = prob.info.get("model")
+    rng = np.random.default_rng(5)
+    cases = [prob.A[0], rng.normal(size=(7, 7)) * 30.0, np.diag([-500.0, -0.1, 0.0, 2.0])]
+    if lm is not None:
+        cases.append(lm.A)
+    for A in cases:
+        n = A.shape[0]
+        for dt in (0.05, 0.1):
+            M = np.zeros((2 * n, 2 * n))
+            M[:n, :n], M[:n, n:] = A, np.eye(n)
+            Phi = expm(M * dt)
+            Ad, Gam = kernel.zoh(A, dt)
+            assert np.allclose(Ad, Phi[:n, :n], rtol=1e-12, atol=1e-12 * max(1.0, np.abs(Phi[:n, :n]).max()))
+            assert np.allclose(Gam, Phi[:n, n:], rtol=1e-12, atol=1e-12 * max(1.0, np.abs(Phi[:n, n:]).max()))
+    with pytest.raises(ValueError, match="ZOH"):
+        kernel.zoh(np.full((2, 2), np.nan), 0.1)

@@ -74,3 +74,20 @@ def test_slip_limit_torque_holds_the_plants_wheels_at_the_slip_limit(sign):
     Rw = p.R_w * x[names.index("omega_rl")]
     kappa = (Rw - u) / max(Rw, u)
     assert kappa == pytest.approx(sign * p.lambda_max, rel=2e-3)
+
+
+def test_array_slips_and_loads_equal_the_per_wheel_forms():
+    # the linearization uses the vectorized forms; the NMPC and the plant use the per-wheel ones
+    from vehicle.derived import normal_loads, slip_angles, slip_ratios, wheel_loads, wheel_slips
+    p = V.load_vehicle("general_ev")
+    wheels = ("fl", "fr", "rl", "rr")
+    steer = np.array([0.03, 0.025, -0.002, 0.001])
+    omega = np.array([55.0, 57.0, 52.0, 56.5])
+    alpha, sigma = wheel_slips(p, 22.0, 0.4, 0.3, steer, omega)
+    a_ref = slip_angles(p, 22.0, 0.4, 0.3, dict(zip(wheels, steer)))
+    s_ref = slip_ratios(p, 22.0, 0.4, 0.3, dict(zip(wheels, steer)), dict(zip(wheels, omega)))
+    assert np.allclose(alpha, [a_ref[w] for w in wheels], rtol=1e-14, atol=0)
+    assert np.allclose(sigma, [s_ref[w] for w in wheels], rtol=1e-14, atol=0)
+    loads = wheel_loads(p, 0.02, -0.1, 0.3)
+    ref = normal_loads(p, 0.02, -0.1, 0.3)
+    assert np.allclose(loads, [ref[w] for w in wheels], rtol=1e-14, atol=0)

@@ -5,9 +5,11 @@
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
-from ..derived import check_speed, normal_loads, slip_angles, slip_ratios
+from ..derived import check_speed, normal_loads, wheel_loads, wheel_slips
 from ..geometry import ACTUATORS, WHEELS
 from ..params import VehicleParams
 from ..plant import plant_states
@@ -36,19 +38,15 @@ def operating_point(p: VehicleParams, plant_x: np.ndarray, actuation: np.ndarray
         raise ValueError(f"plant state is not finite: {x}")
     u = check_speed(x["u"])
     tire = tire or make_tire(p)
-    steer = {wh: w[2 * i + 1] for i, wh in enumerate(WHEELS)}
-    alpha = slip_angles(p, u, x["v_y"], x["r"], steer)
+    steer = w[1::2]
     if p.model == "general_ev":
-        omega = {wh: x[f"omega_{wh}"] for wh in WHEELS}
-        sigma = slip_ratios(p, u, x["v_y"], x["r"], steer, omega)
+        omega = np.array([x[f"omega_{wh}"] for wh in WHEELS])
+        alpha, sigma = wheel_slips(p, u, x["v_y"], x["r"], steer, omega)
     else:
-        omega = {wh: u / p.R_w for wh in WHEELS}
-        sigma = dict.fromkeys(WHEELS, 0.0)
-    loads = normal_loads(p, x["phi"], x["phi_dot"], bank)
-    lin = tire.linearize(np.array([alpha[k] for k in WHEELS]), np.array([sigma[k] for k in WHEELS]),
-                         np.array([loads[k] for k in WHEELS]))
-    return OperatingPoint(speed=u, actuation=w, tires=lin, yaw_rate=float(x["r"]),
-                          omega=np.array([omega[k] for k in WHEELS]))
+        omega = np.full(4, u / p.R_w)
+        alpha, sigma = wheel_slips(p, u, x["v_y"], x["r"], steer)[0], np.zeros(4)
+    lin = tire.linearize(alpha, sigma, wheel_loads(p, x["phi"], x["phi_dot"], bank))
+    return OperatingPoint(speed=u, actuation=w, tires=lin, yaw_rate=float(x["r"]), omega=omega)
 
 
 def straight_operating_point(p: VehicleParams, speed: float, torque=(0.0, 0.0, 0.0, 0.0), tire=None) -> OperatingPoint:
@@ -113,10 +111,24 @@ def model_state(p: VehicleParams, plant_x: np.ndarray, model: LinearModel, y_ref
     ``y_ref`` [m] and ``psi_ref`` [rad] locate the reference line for the VHS
     lateral position and path errors; the VHS roll takes :data:`vhs.ROLL_SIGN`.
     """
-    x = dict(zip(plant_states(p), np.asarray(plant_x, float)))
-    roll = vhs.ROLL_SIGN if model.kind.startswith("vhs") else 1.0
-    values = {"v_y": x["v_y"], "r": x["r"], "phi": roll * x["phi"], "phi_dot": roll * x["phi_dot"],
-              "y": x["y"] - y_ref, "e_y": x["y"] - y_ref, "e_psi": x["psi"] - psi_ref}
-    for wh in WHEELS:
-        values[f"omega_{wh}"] = x.get(f"omega_{wh}", 0.0)
-    return np.array([values[s] for s in model.states])
+    idx, sign, which = _state_map(plant_states(p), model.states, model.kind.startswith("vhs"))
+    x = np.asarray(plant_x, float)
+    out = x[idx] * sign
+    out -= which[0] * y_ref + which[1] * psi_ref
+    return out
+
+
+@lru_cache(maxsize=64)
+def _state_map(plant: tuple, states: tuple, vhs_roll: bool):
+    """(index into the plant state, sign, (y_ref mask, psi_ref mask)) of each model state."""
+    roll = vhs.ROLL_SIGN if vhs_roll else 1.0
+    source = {"v_y": ("v_y", 1.0), "r": ("r", 1.0), "phi": ("phi", roll), "phi_dot": ("phi_dot", roll),
+              "y": ("y", 1.0), "e_y": ("y", 1.0), "e_psi": ("psi", 1.0)}
+    source.update({f"omega_{wh}": (f"omega_{wh}", 1.0) for wh in WHEELS})
+    unknown = [s for s in states if s not in source or source[s][0] not in plant]
+    if unknown:
+        raise ValueError(f"model state(s) {unknown} cannot be read off the plant states {plant}")
+    idx = np.array([plant.index(source[s][0]) for s in states])
+    sign = np.array([source[s][1] for s in states])
+    masks = (np.array([s in ("y", "e_y") for s in states], float), np.array([s == "e_psi" for s in states], float))
+    return idx, sign, masks
