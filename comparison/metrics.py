@@ -18,7 +18,9 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     ``rms_yaw_error``, ``max_abs_yaw_error`` [rad/s] (r - r_d), ``max_abs_alpha``
     [rad], ``max_abs_RI`` [-], ``violations_<c>`` (steps beyond the bound) and
     ``worst_<c>`` (largest excess, physical units) for rear slip, yaw rate and
-    RI, ``checkpoint_error_<i>`` [m] (y - y_cp when passing x_cp), and
+    RI, and for the EV ``max_wheel_slip`` with ``violations_wheel_slip``,
+    ``worst_wheel_slip`` (longitudinal slip, see :func:`longitudinal_slip`);
+    ``checkpoint_error_<i>`` [m] (y - y_cp when passing x_cp), and
     ``final_y``, ``final_r`` [m, rad/s].  ``not_optimal`` counts solver steps
     that were not optimal.
     """
@@ -49,6 +51,12 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
         excess = -df[col].to_numpy()
         out[f"violations_{name}"] = int((excess > 1e-9).sum())
         out[f"worst_{name}"] = float(max(0.0, excess.max()))
+    if scenario.vehicle.model == "general_ev":
+        kappa = np.abs(longitudinal_slip(df))
+        out["max_wheel_slip"] = float(kappa.max())
+        excess = kappa.max(axis=1) - scenario.vehicle.lambda_max
+        out["violations_wheel_slip"] = int((excess > 1e-9).sum())
+        out["worst_wheel_slip"] = float(max(0.0, excess.max()))
     out["binding_constraint"] = binding_constraint(df, scenario)
     out["final_y"] = float(df.y.iloc[-1])
     out["final_r"] = float(df.r.iloc[-1])
@@ -113,6 +121,14 @@ def closed_loop_cost(df: pd.DataFrame, scenario) -> float:
     return J + float(np.einsum("kl,l,kl->", dU, np.asarray(s.R, float), dU))
 
 
+def longitudinal_slip(df: pd.DataFrame) -> np.ndarray:
+    """kappa (steps, 4) = (R_w w - v)/max(R_w w, v) per wheel, v the wheel-centre speed along the
+    wheel: the slip MODEL_NOTES 4's wheel-speed band limits to lambda_max (driving normalized by the
+    wheel's speed, braking by the ground's).  From the logged sigma = (R_w w - v)/v."""
+    sigma = df[[f"sigma_{w}" for w in WHEELS]].to_numpy(dtype=float)
+    return sigma / np.maximum(1.0, 1.0 + sigma)
+
+
 def binding_constraint(df: pd.DataFrame, scenario, tail: float = 0.1, within: float = 0.02) -> str:
     """The state constraint(s) the run settles on: margin below ``within`` of the bound over the
     last ``tail`` of the run ("none" when the reference is tracked freely)."""
@@ -123,7 +139,6 @@ def binding_constraint(df: pd.DataFrame, scenario, tail: float = 0.1, within: fl
     bounds = {"rear_slip": p.alpha_max, "yaw_rate": yaw_rate_bound(p, scenario.speed), "RI": p.RI_max}
     margins = {k: float(end[f"margin_{k}"].min()) / b for k, b in bounds.items()}
     if p.model == "general_ev":
-        sig = end[[f"sigma_{w}" for w in WHEELS]].abs().to_numpy().max()
-        margins["wheel_slip"] = (p.lambda_max - sig) / p.lambda_max
+        margins["wheel_slip"] = (p.lambda_max - np.abs(longitudinal_slip(end)).max()) / p.lambda_max
     names = [k for k, v in margins.items() if v < within]
     return ",".join(names) if names else "none"

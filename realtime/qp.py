@@ -428,12 +428,34 @@ _TRTRS = None
 
 
 def stabilizing_gain(problem) -> np.ndarray:
-    """LQR gain (m, n) of the first stage's (A, B) under the problem's Q, R (for pre-stabilization)."""
+    """LQR gain (m, n) of the first stage's (A, B) under the problem's Q, R (for pre-stabilization).
+
+    scipy's DARE solver can refuse a pencil with modes on the unit circle it
+    cannot reorder (the path model's heading and offset integrators sit at
+    eigenvalue 1 to rounding).  Any stabilizing gain leaves the QP's optimum
+    unchanged, so the Riccati recursion iterated to convergence stands in.
+    """
     from scipy.linalg import solve_discrete_are
-    A, B = problem.A[0], problem.B[0]
+    A, B, R = problem.A[0], problem.B[0], problem.R
     Q = problem.Q + 1e-9 * np.eye(problem.n)  # detectability of states the cost ignores
-    X = solve_discrete_are(A, B, Q, problem.R)
-    return np.linalg.solve(problem.R + B.T @ X @ B, B.T @ X @ A)
+    try:
+        X = solve_discrete_are(A, B, Q, R)
+    except (ValueError, np.linalg.LinAlgError):
+        X = _riccati_iteration(A, B, Q, R)
+    return np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
+
+
+def _riccati_iteration(A, B, Q, R, iters: int = 5000, tol: float = 1e-12) -> np.ndarray:
+    """Cost-to-go of the Riccati difference equation from X = Q, iterated until it stops moving."""
+    X = Q.copy()
+    for _ in range(iters):
+        K = np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
+        Xn = Q + A.T @ X @ (A - B @ K)
+        Xn = (Xn + Xn.T) / 2
+        if np.max(np.abs(Xn - X)) <= tol * max(1.0, np.max(np.abs(Xn))):
+            return Xn
+        X = Xn
+    return X
 
 
 def solve_problem(problem, backend: str = "osqp", prestabilize: bool = True, **options) -> QPSolution:

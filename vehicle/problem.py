@@ -82,6 +82,11 @@ class MPCSettings:
         wheel's spin pole is far faster than dt, so a torque the tire cannot
         balance within the slip band spins or locks the wheel before the next
         sample; the tire's stiffness linearized at a small slip cannot predict it.
+    constraint_margin : float
+        Fraction in [0, 0.5) by which the controller narrows each state
+        constraint's band about its centre, so that the plant meets the true
+        bound despite the linear model's prediction error.  The plant's
+        limits and the metrics stay the physical ones.
     slack_penalty : float
         Exact-penalty weight rho per unit of violation, relative to each
         constraint's bound (so rho = 1e4 charges 1e4 for violating by the
@@ -107,6 +112,7 @@ class MPCSettings:
     constraints: tuple = ("rear_slip", "yaw_rate")
     friction_circle: bool = True
     slip_torque_bound: bool = True
+    constraint_margin: float = 0.0
     slack_penalty: float = 1e5
     slack_quadratic: float = 0.01
 
@@ -138,6 +144,8 @@ class MPCSettings:
             raise SettingsError(f"unknown constraint(s) {sorted(bad)}; known: {CONSTRAINTS}")
         if not (self.slack_penalty > 0 and math.isfinite(self.slack_penalty)):
             raise SettingsError(f"slack_penalty must be positive, got {self.slack_penalty!r}")
+        if not (isinstance(self.constraint_margin, (int, float)) and 0 <= self.constraint_margin < 0.5):
+            raise SettingsError(f"constraint_margin must be a fraction in [0, 0.5), got {self.constraint_margin!r}")
         if not (self.slack_quadratic >= 0 and math.isfinite(self.slack_quadratic)):
             raise SettingsError(f"slack_quadratic must be >= 0, got {self.slack_quadratic!r}")
 
@@ -312,6 +320,9 @@ def _static(p: VehicleParams, settings: MPCSettings, states: tuple, u: float) ->
     else:
         P = np.diag(np.asarray(settings.P, float))
     H, h_lb, h_ub, names = _constraint_rows(p, settings, states, u)
+    if settings.constraint_margin:
+        mid, half = (h_lb + h_ub) / 2, (h_ub - h_lb) / 2 * (1 - settings.constraint_margin)
+        h_lb, h_ub = mid - half, mid + half
     scale = np.maximum(np.maximum(np.abs(h_lb), np.abs(h_ub)), 1e-9)
     out = {"decisions": decisions, "G": G, "Q": Q, "R": R, "P": P, "H": H, "h_lb": h_lb, "h_ub": h_ub,
            "names": names, "rho": settings.slack_penalty / scale,

@@ -202,13 +202,15 @@ def test_ev_asking_for_too_much_yaw_settles_on_the_rear_slip_bound():
     m = trajectory_metrics(df, sc)
     assert m["binding_constraint"] == "rear_slip" and m["not_optimal"] == 0
     assert df.r.iloc[-1] < 0.8 * df.r_d.iloc[-1]                  # it does not get the yaw it asked for
-    # the bound holds on the plant up to the linear model's mismatch (under 1 % of it)
-    assert m["worst_rear_slip"] < 0.01 * sc.vehicle.alpha_max
+    # the limits hold on the plant: the controller aims 1 % inside (constraint_margin), which covers
+    # its linear model's mismatch at this limit
+    assert m["worst_rear_slip"] == 0.0 and m["violations_rear_slip"] == 0
     assert m["max_abs_RI"] <= sc.vehicle.RI_max
-    # the wheel-slip limit holds on the plant: longitudinal slip (R w - v)/max(R w, v) at each
-    # wheel centre (v = u - s r; the rear wheels do not steer) within lambda_max
+    # wheel slip recomputed here from the wheel speeds: (R w - v)/max(R w, v) at each rear wheel
+    # centre (v = u - s r; the rear wheels do not steer), within lambda_max, as the metric says
     p = sc.vehicle
     for w, s in (("rl", p.t_r / 2), ("rr", -p.t_r / 2)):
         v, Rw = df.u - s * df.r, p.R_w * df[f"omega_{w}"]
         assert ((Rw - v) / np.maximum(Rw, v)).abs().max() <= p.lambda_max, w
+    assert m["worst_wheel_slip"] == 0.0 and m["max_wheel_slip"] <= p.lambda_max
     assert df["flags"].str.contains("rescued").any()              # OSQP alone stalls on these QPs

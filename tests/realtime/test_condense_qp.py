@@ -162,3 +162,16 @@ def test_compiled_zoh_equals_the_augmented_matrix_exponential(name):
             assert np.allclose(Gam, Phi[:n, n:], rtol=1e-12, atol=1e-12 * max(1.0, np.abs(Phi[:n, n:]).max()))
     with pytest.raises(ValueError, match="ZOH"):
         kernel.zoh(np.full((2, 2), np.nan), 0.1)
+
+
+def test_riccati_iteration_stands_in_for_a_refused_dare(monkeypatch):
+    import scipy.linalg
+    _, prob = _problem("dallara_av21", path_model=True)
+    K_dare = stabilizing_gain(prob)
+
+    def refuse(*args, **kwargs):
+        raise ValueError("Reordering of (A, B) failed")
+    monkeypatch.setattr(scipy.linalg, "solve_discrete_are", refuse)
+    K = stabilizing_gain(prob)
+    assert np.allclose(K, K_dare, rtol=1e-6, atol=1e-9)
+    assert np.max(np.abs(np.linalg.eigvals(prob.A[0] - prob.B[0] @ K))) < 1

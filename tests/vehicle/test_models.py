@@ -170,3 +170,18 @@ def test_nan_inputs_are_refused(ev):
         V.discretize(V.linear_model(ev, V.straight_operating_point(ev, 20.0)), float("nan"))
     with pytest.raises(ValueError, match="variant"):
         V.linear_model(ev, V.straight_operating_point(ev, 20.0), variant="printed")
+
+
+def test_constraint_margin_narrows_each_band_about_its_centre(ev):
+    from vehicle.problem import SettingsError, build_problem, paper_settings
+    plant = V.Plant(ev, V.make_tire(ev))
+    x = plant.state_vector(u=22.0)
+    W0 = np.zeros(8)
+    ref = np.array([0, 0.1, 0, 0, *(4 * [22.0 / ev.R_w])])
+    base = build_problem(ev, paper_settings(ev), x, W0, ref)
+    tight = build_problem(ev, paper_settings(ev, constraint_margin=0.1), x, W0, ref)
+    mid, half = (base.h_lb + base.h_ub) / 2, (base.h_ub - base.h_lb) / 2
+    assert np.allclose(tight.h_lb, mid - 0.9 * half) and np.allclose(tight.h_ub, mid + 0.9 * half)
+    assert tight.constraint_names == base.constraint_names
+    with pytest.raises(SettingsError, match="constraint_margin"):
+        paper_settings(ev, constraint_margin=0.7)

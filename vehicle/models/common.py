@@ -190,4 +190,16 @@ def slip_force_map(p, op: OperatingPoint, B1: np.ndarray, D1: np.ndarray, col_r:
 
 def body_force_input(p, op: OperatingPoint, B_F: np.ndarray) -> np.ndarray:
     """B_F L_c L_w (n_body x 8): stacked tire forces to body-state derivatives."""
-    return B_F @ corner_to_cog_matrix(p) @ rotation_blocks(op.steer())
+    return rotate_corner_columns(B_F @ corner_to_cog_matrix(p), op.steer())
+
+
+def rotate_corner_columns(M: np.ndarray, steer) -> np.ndarray:
+    """M L_w for L_w = :func:`rotation_blocks` (steer), without forming L_w: each wheel's column
+    pair (x, y) becomes (c x + s y, c y - s x)."""
+    steer = np.asarray(steer, dtype=float)
+    c, s = np.cos(steer), np.sin(steer)
+    Mx, My = M[:, 0::2], M[:, 1::2]
+    out = np.empty_like(M)
+    out[:, 0::2] = Mx * c + My * s
+    out[:, 1::2] = My * c - Mx * s
+    return out

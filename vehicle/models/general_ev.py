@@ -16,11 +16,13 @@ and the printed wheel equation, which then gives omega_dot = 0 identically.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
-from ..geometry import ACTUATORS, WHEELS
+from ..geometry import ACTUATORS, WHEELS, corner_to_cog_matrix
 from ..params import GRAVITY, VehicleParams
-from .common import (LinearModel, OperatingPoint, actuator_matrix, body_force_input,
+from .common import (LinearModel, OperatingPoint, actuator_matrix, rotate_corner_columns,
                      lateral_force_map, slip_force_map, torque_as_force)
 
 STATES = ("v_y", "r", "phi", "phi_dot") + tuple(f"omega_{w}" for w in WHEELS)
@@ -48,6 +50,16 @@ def body_matrices(p: VehicleParams, u: float, variant: str = "corrected"):
     return A_F, B_F
 
 
+@lru_cache(maxsize=256)
+def _body(p: VehicleParams, u: float, variant: str):
+    """(A_F, B_F L_c) read-only, per vehicle, speed and variant."""
+    A_F, B_F = body_matrices(p, u, variant)
+    BL = B_F @ corner_to_cog_matrix(p)
+    for a in (A_F, BL):
+        a.setflags(write=False)
+    return A_F, BL
+
+
 def linear_model(p: VehicleParams, op: OperatingPoint, actuators="torque_vectoring", variant: str = "corrected") -> LinearModel:
     """Continuous-time (A, E, B, D, C_phi) of the general EV at an operating point.
 
@@ -63,10 +75,10 @@ def linear_model(p: VehicleParams, op: OperatingPoint, actuators="torque_vectori
         ``"corrected"`` or ``"paper"``.
     """
     n = len(STATES)
-    A_F, B_F = body_matrices(p, op.speed, variant)
+    A_F, BL = _body(p, op.speed, variant)
     B1, B2, D1 = lateral_force_map(p, op, col_v=0, col_r=1, n=n)
     to_body = np.zeros((n, 8))
-    to_body[:4] = body_force_input(p, op, B_F)
+    to_body[:4] = rotate_corner_columns(BL, op.steer())
     A_struct = np.zeros((n, n))
     A_struct[:4, :4] = A_F
     E_direct = np.zeros((n, 8))

@@ -24,9 +24,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..geometry import ACTUATORS
+from ..geometry import ACTUATORS, corner_to_cog_matrix
 from ..params import GRAVITY, VehicleParams
-from .common import LinearModel, OperatingPoint, actuator_matrix, body_force_input, lateral_force_map, torque_as_force
+from .common import (LinearModel, OperatingPoint, actuator_matrix, lateral_force_map, rotate_corner_columns,
+                     torque_as_force)
 
 STATES = ("y", "v_y", "r", "phi", "phi_dot")
 PATH_STATES = ("e_y", "e_psi", "v_y", "r", "phi", "phi_dot")
@@ -71,7 +72,7 @@ def body_matrices(p: VehicleParams, u: float, variant: str = "corrected"):
 
 @lru_cache(maxsize=256)
 def _body_form(p: VehicleParams, u: float, variant: str, path: bool):
-    """(A_F, B_F, C_phi, C_kappa, states, col_v, col_r) of the 5-state or path form (read-only)."""
+    """(A_F, B_F, C_phi, C_kappa, states, col_v, col_r, B_F L_c) of the 5-state or path form (read-only)."""
     A_F, B_F, C_phi = body_matrices(p, u, variant)
     if path:
         # insert e_psi after e_y: e_y_dot = v_y + u e_psi, e_psi_dot = r - u kappa
@@ -92,9 +93,10 @@ def _body_form(p: VehicleParams, u: float, variant: str, path: bool):
     else:
         C_kappa = np.zeros(5)
         states, col_v, col_r = STATES, 1, 2
-    for a in (A_F, B_F, C_phi, C_kappa):
+    BL = B_F @ corner_to_cog_matrix(p)
+    for a in (A_F, B_F, C_phi, C_kappa, BL):
         a.setflags(write=False)
-    return A_F, B_F, C_phi, C_kappa, states, col_v, col_r
+    return A_F, B_F, C_phi, C_kappa, states, col_v, col_r, BL
 
 
 def linear_model(p: VehicleParams, op: OperatingPoint, actuators="front_steer", variant: str = "corrected",
@@ -115,11 +117,11 @@ def linear_model(p: VehicleParams, op: OperatingPoint, actuators="front_steer", 
         Return the 6-state path-tracking form (e_y, e_psi, ...).
     """
     u = op.speed
-    A_F, B_F, C_phi, C_kappa, states, col_v, col_r = _body_form(p, u, variant, path)
+    A_F, B_F, C_phi, C_kappa, states, col_v, col_r, BL = _body_form(p, u, variant, path)
     n = len(states)
     B1, B2, D1 = lateral_force_map(p, op, col_v=col_v, col_r=col_r, n=n)
     torque_as_force(p, B2)
-    to_body = body_force_input(p, op, B_F)
+    to_body = rotate_corner_columns(BL, op.steer())
     E = to_body @ B2
     T_w = actuator_matrix(actuators)
     return LinearModel(
