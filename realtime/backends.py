@@ -18,6 +18,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from . import activeset
 from .qp import CondensedQP, QPSolution, unpack
 
 BACKENDS = ("osqp", "casadi-osqp", "casadi-qpoases", "casadi-hpipm")
@@ -101,6 +102,14 @@ class OSQPBackend:
         OSQP is neither updated nor run on that step (``phase ==
         "unconstrained"``).  On the Dallara lane change most steps end with no
         constraint active.
+    active_set_guess : bool
+        Next, try the previous optimum's active set shifted one stage, then
+        unshifted (:mod:`realtime.activeset`): one equality-constrained solve
+        each, kept only when its KKT conditions hold (``phase ==
+        "active-set"``, exact).
+    active_set_updates : int
+        Corrections of a refused shifted guess before OSQP takes over
+        (primal-dual active-set steps, each verified in full).
     hard_first : bool
         Try the slack-free QP first (default); false always solves the full QP.
     hard_max_iter : int
@@ -135,7 +144,7 @@ class OSQPBackend:
 
     def __init__(self, eps_abs: float = 1e-7, eps_rel: float = 1e-7, max_iter: int = 10000,
                  time_limit: float | None = None, polish: bool = True, hard_first: bool = True,
-                 unconstrained_first: bool = True,
+                 unconstrained_first: bool = True, active_set_guess: bool = True, active_set_updates: int = 8,
                  hard_max_iter: int = 400, scaling: int = 2, rescue: str | None = "qpoases",
                  rescue_after: int = 1000):
         self.settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, max_iter=int(max_iter), polishing=polish,
@@ -146,6 +155,9 @@ class OSQPBackend:
                              time_limit=float(time_limit) if time_limit else 1e10)
         self.hard_first = hard_first
         self.unconstrained_first = unconstrained_first
+        self.active_set_guess = active_set_guess
+        self.active_set_updates = int(active_set_updates)
+        self._ws = None                # (structure, working set) of the last optimal point
         self.hard_max_iter = int(hard_max_iter)
         self._solver = self._structure = None
         self._hard = self._hard_structure = None
@@ -195,12 +207,31 @@ class OSQPBackend:
 
     def solve(self, qp: CondensedQP, warm_x: np.ndarray | None = None, warm_y: np.ndarray | None = None) -> QPSolution:
         """Solve ``qp``; set up on first use or a new structure, else update values."""
+        sol = self._solve(qp, warm_x, warm_y)
+        self._ws = None
+        if self.active_set_guess and sol.status == "optimal" and sol.z is not None and sol.phase != "unconstrained":
+            self._ws = (qp.structure, activeset.working_set(qp, sol.z))
+        return sol
+
+    def _solve(self, qp: CondensedQP, warm_x, warm_y) -> QPSolution:
         st = qp.structure
         spent_iter, spent_time = 0, 0.0
         self.last_hard = None
         if self.unconstrained_first and not self._needs_slack:
             sol = _solve_unconstrained(qp)
             if sol is not None:
+                return sol
+        if self.active_set_guess and self._ws is not None and self._ws[0] is st:
+            # shifted one stage (the plan moves on), else as it was (a violation the next state
+            # cannot avoid stays on the first stage)
+            sol = activeset.solve_working_set(qp, activeset.shift(self._ws[1], st.N, st.m, st.c), self.CERT_MARGIN,
+                                              max_updates=self.active_set_updates)
+            if sol is None:
+                sol = activeset.solve_working_set(qp, self._ws[1], self.CERT_MARGIN)
+            if sol is not None:
+                self._needs_slack = bool(sol.slack.max(initial=0.0) > self.SLACK_USED)
+                if not self._needs_slack:
+                    self._rescue_first = False
                 return sol
         if self._rescue_first and self._may_rescue(0.0):
             sol = self._solve_rescue(qp, warm_x)

@@ -85,6 +85,8 @@ def test_iteration_budget_falls_back_to_shifted_plan(capfd):
     first = mpc.step(x, np.zeros(8), np.zeros(6))
     assert first.status == "optimal"
     mpc.backend.update_settings(max_iter=1)
+    # the exact shortcuts (unconstrained optimum, previous active set) would solve it without OSQP
+    mpc.backend.unconstrained_first = mpc.backend.active_set_guess = False
     second = mpc.step(x, first.command, np.zeros(6))
     assert second.status == "max_iter" and "fallback" in second.flags
     # the fallback applies the previous plan's second move
@@ -165,7 +167,8 @@ def test_full_qp_goes_first_while_plans_need_slack():
     p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)          # infeasible: slack needed
     bad = build_problem(p, s, x, np.zeros(8), np.zeros(6))
     good = _active_yaw_problem()
-    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=5000, rescue=None)   # the policy, not the budget
+    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=5000, rescue=None,   # the policy, not the budget
+                          active_set_guess=False)         # (the previous active set would solve the repeats)
     qp_bad, qp_good = (build_qp(pr, K=stabilizing_gain(pr)) for pr in (bad, good))
     first = backend.solve(qp_bad)
     assert backend.last_hard[0] == "infeasible" and first.phase == "soft" and first.slack.max() > 0.05
@@ -208,7 +211,7 @@ def test_rescue_solves_the_full_qp_osqp_misses_and_respects_the_budget():
     qp = build_qp(prob, K=stabilizing_gain(prob))
     exact = CasadiConicBackend("qpoases").solve(qp)
     # two OSQP iterations on the full QP cannot reach 1e-9: the rescue takes over
-    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=2, rescue_after=2)
+    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=2, rescue_after=2, active_set_guess=False)
     sol = backend.solve(qp)
     assert sol.phase == "rescue" and sol.status == "optimal"
     assert np.allclose(sol.u, exact.u, atol=1e-9) and sol.slack.max() > 0.05
@@ -219,6 +222,43 @@ def test_rescue_solves_the_full_qp_osqp_misses_and_respects_the_budget():
     # and the controller flags a rescued step
     mpc = RealtimeMPC(p, s, tol=1e-9)
     mpc.backend.rescue_after = mpc.backend.hard_max_iter = 2
+    mpc.backend.active_set_guess = False
     mpc.backend.settings["max_iter"] = 10000
     res = mpc.step(x, np.zeros(8), np.zeros(6))
     assert "rescued" in res.flags and "slack" in res.flags and res.status == "optimal"
+
+
+@pytest.mark.parametrize("case", ["active", "infeasible"])
+def test_active_set_guess_is_exact_or_refused(case):
+    from realtime import activeset
+    from realtime.backends import CasadiConicBackend
+    from realtime.qp import build_qp, stabilizing_gain
+    if case == "active":
+        prob = _active_yaw_problem()                                # yaw-rate rows held at the bound
+    else:
+        p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)          # rows violated, slack priced
+        prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+    qp = build_qp(prob, K=stabilizing_gain(prob))
+    exact = CasadiConicBackend("qpoases").solve(qp)                 # another solver: the oracle
+    ws = activeset.working_set(qp, exact.z)
+    assert np.count_nonzero(ws[0]) + np.count_nonzero(ws[1]) > 0
+    sol = activeset.solve_working_set(qp, ws)
+    assert sol is not None and sol.phase == "active-set"
+    assert np.allclose(sol.z, exact.z, atol=1e-8) and sol.objective == pytest.approx(exact.objective, rel=1e-10)
+    # the duals make the KKT residual vanish: P z + q + A' y = 0
+    assert np.abs(qp.H @ sol.z + qp.g + qp.A.T @ sol.y).max() < 1e-7 * max(1.0, np.abs(qp.g).max())
+    # a wrong guess (nothing active) is refused outright
+    empty = (np.zeros_like(ws[0]), np.zeros_like(ws[1]))
+    assert activeset.solve_working_set(qp, empty) is None
+    # guesses one row off (each active row dropped in turn): refused as they are; with updates
+    # either corrected into the optimum or refused, never a wrong point
+    corrected = 0
+    for kind, i in [("u", i) for i in np.flatnonzero(ws[0])] + [("h", i) for i in np.flatnonzero(ws[1])]:
+        off = (ws[0].copy(), ws[1].copy())
+        off[0 if kind == "u" else 1][i] = 0
+        assert activeset.solve_working_set(qp, off) is None
+        fixed = activeset.solve_working_set(qp, off, max_updates=8)
+        if fixed is not None:
+            assert np.allclose(fixed.z, exact.z, atol=1e-8)
+            corrected += 1
+    assert corrected > 0
