@@ -60,6 +60,7 @@ def time_realtime(vehicle: str, N: int, backend: str, steps: int) -> dict:
     """Closed-loop per-step times [s] and solver statistics of one backend."""
     p, plant, s, x, W, ref = _case(vehicle, N)
     times, iters, bad, rescued = [], [], 0, 0
+    phases: dict = {}
     with _condensing(backend) as name:
         mpc = RealtimeMPC(p, s, backend=name, tol=1e-5 if name == "osqp" else 1e-7)
         for k in range(steps):
@@ -68,10 +69,14 @@ def time_realtime(vehicle: str, N: int, backend: str, steps: int) -> dict:
             iters.append(res.iterations)
             bad += res.status != "optimal"
             rescued += "rescued" in res.flags
+            if k:
+                ph = res.solution.phase if res.solution is not None else "fallback"
+                phases[ph or "solver"] = phases.get(ph or "solver", 0) + 1
             W = res.command
             x = plant.step(x, W, s.dt)
     return {"times": np.array(times[1:]), "iterations": np.array(iters[1:]), "not_optimal": bad,
-            "setup": times[0], "rescued": rescued}
+            "setup": times[0], "rescued": rescued,
+            "phases": ", ".join(f"{k} {v}" for k, v in sorted(phases.items(), key=lambda kv: -kv[1]))}
 
 
 def time_scenario(name: str, backend: str, tol: float | None = None) -> dict:
@@ -127,6 +132,7 @@ def run_bench(vehicles=("dallara_av21", "general_ev"), horizons=(10, 50), backen
         for b in backends:
             r = time_realtime(v, N, b, steps)
             rows.append(_row(v, N, b, r["times"], r["iterations"], r["not_optimal"], r["rescued"]))
+            rows[-1]["phases"] = r["phases"] if b.startswith("osqp") else ""
             if b == "osqp":
                 base = np.median(r["times"])
             done += 1
@@ -173,6 +179,11 @@ def run(args) -> int:
     cols = ["vehicle", "N", "backend", "steps", "p50_ms", "p99_ms", "p99.9_ms", "max_ms", "rate_Hz", "iters_p50",
             "not_optimal", "rescued"] + (["speedup_vs_naive"] if "speedup_vs_naive" in df else [])
     print(format_frame(df[cols].set_index(["vehicle", "N", "backend"]), digits=4))
+    if "phases" in df:
+        print("\nhow the osqp rows' steps were solved (unconstrained / active-set: exact shortcuts; "
+              "hard / soft: OSQP; rescue: qpOASES):")
+        for _, r in df[df.phases.fillna("") != ""].iterrows():
+            print(f"  {r.vehicle} N={r.N} {r.backend}: {r.phases}")
     from realtime import kernel
     print(f"\nmachine: {machine()}; threads: 1 (OMP/OPENBLAS/MKL_NUM_THREADS)")
     print(f"condensing (osqp rows): {'compiled kernel' if kernel.available() else kernel.status}")
