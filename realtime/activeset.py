@@ -45,6 +45,16 @@ def _lapack():
     return _POTRF, _POTRS
 
 
+def hessian_factor(qp: CondensedQP):
+    """(Cholesky factor of Hvv, LAPACK info), computed once per QP and kept on it."""
+    cached = getattr(qp, "_hvv_factor", None)
+    if cached is None:
+        potrf, _ = _lapack()
+        cached = potrf(qp.Hvv, lower=1)
+        qp._hvv_factor = cached
+    return cached
+
+
 def working_set(qp: CondensedQP, z: np.ndarray, rtol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
     """(input codes (N m), state-row codes (N c)) of a QP point z = [v, s], read off its rows.
 
@@ -130,7 +140,10 @@ def _solve_once(qp, ws, cert_margin, rtol):
     A_E = np.vstack([qp.Tv[eq_u], qp.HSu[eq_h]])
     b_E = np.concatenate([np.where(wu[eq_u] > 0, hi[eq_u], lo[eq_u]),
                           np.where(wh[eq_h] > 0, h_hi[eq_h], h_lo[eq_h])])
-    L, info = potrf(H, lower=1)
+    if H is qp.Hvv:
+        L, info = hessian_factor(qp)
+    else:
+        L, info = potrf(H, lower=1)
     if info != 0:
         return None, None
     v, info = potrs(L, -g, lower=1)

@@ -364,17 +364,13 @@ def _solve_unconstrained(qp: CondensedQP) -> QPSolution | None:
     multipliers satisfy the KKT conditions of the convex QP: the point is
     its optimum, exact up to the Cholesky solve.  None when a row is violated.
     """
-    global _POTRF, _POTRS
-    if _POTRF is None:
-        from scipy.linalg import get_lapack_funcs
-        _POTRF, _POTRS = get_lapack_funcs(("potrf", "potrs"), dtype=np.float64)
     t0 = time.perf_counter()
     st = qp.structure
     nu, nc = st.N * st.m, st.N * st.c
-    L, info = _POTRF(qp.Hvv, lower=1)
+    L, info = activeset.hessian_factor(qp)
     if info != 0:
         return None
-    v, info = _POTRS(L, -qp.g[:nu], lower=1)
+    v, info = activeset._lapack()[1](L, -qp.g[:nu], lower=1)
     if info != 0 or not np.all(np.isfinite(v)):
         return None
     lo, hi = qp.lower, qp.upper
@@ -391,9 +387,6 @@ def _solve_unconstrained(qp: CondensedQP) -> QPSolution | None:
     return QPSolution(u=u, slack=s, status="optimal", raw_status="unconstrained optimum meets every row",
                       iterations=0, solve_time=time.perf_counter() - t0, objective=qp.objective(z), z=z, y=y,
                       phase="unconstrained")
-
-
-_POTRF = _POTRS = None
 
 
 #: OSQP's infinity: bounds beyond it are clipped, as its Python interface does
