@@ -71,9 +71,18 @@ def _fd_stale(fds) -> bool:
 
 
 class OSQPBackend:
-    """Persistent OSQP solver, hard-constrained QP first.
+    """Persistent OSQP solver, after two exact shortcuts, with a qpOASES rescue.
 
-    Each solve first tries the QP without slacks (state constraints hard, a
+    The order of attempts in one solve, each returning as soon as it succeeds:
+
+    1. the unconstrained optimum, when it meets every row (``unconstrained``);
+    2. the previous optimum's active set, shifted, verified by KKT (``active-set``);
+    3. while a stretch of plans needs slack and OSQP stalled on it: the rescue (``rescue``);
+    4. OSQP on the slack-free QP, certified against the exact penalty (``hard``);
+    5. OSQP on the full exact-penalty QP (``soft``), then the rescue if OSQP stalls.
+
+    Steps 1-2 are exact (to rounding) and leave OSQP untouched; most control
+    steps end there.  For step 4, the QP without slacks (state constraints hard, a
     third of the variables and half the dense rows, so a cheaper refactorization
     and fewer ADMM iterations).  Its point is the optimum of the full
     exact-penalty QP, with zero slack, when it is optimal and every state
