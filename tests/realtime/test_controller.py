@@ -262,3 +262,27 @@ def test_active_set_guess_is_exact_or_refused(case):
             assert np.allclose(fixed.z, exact.z, atol=1e-8)
             corrected += 1
     assert corrected > 0
+
+
+def test_compiled_and_numpy_paths_drive_the_same_closed_loop():
+    from realtime import kernel
+    if not kernel.available():
+        pytest.skip(f"no compiled kernel: {kernel.status}")
+    p, s, x0 = _dallara_case(r0=0.12)
+    plant = V.Plant(p, V.make_tire(p))
+    runs = {}
+    for enabled in (True, False):
+        kernel.enabled = enabled
+        try:
+            mpc, x, W, cmds = RealtimeMPC(p, s, tol=1e-9), x0.copy(), np.zeros(8), []
+            for k in range(15):
+                res = mpc.step(x, W, np.array([-1.0 if k < 8 else 0.0, 0, 0, 0, 0, 0]))
+                assert res.status == "optimal"
+                W = res.command
+                cmds.append(W[1])
+                x = plant.step(x, W, s.dt)
+        finally:
+            kernel.enabled = True
+        runs[enabled] = np.array(cmds)
+    # the kernel (condensing + ZOH) and numpy/scipy give the same steering to solver accuracy
+    assert np.allclose(runs[True], runs[False], atol=1e-7)
