@@ -19,8 +19,9 @@ point is the QP's optimum exactly when the KKT conditions hold: every left-out
 row is met, every violated row really is violated, and each multiplier has the
 sign of its side (and, on a state row held at its bound, stays below the
 slack's price rho: else violating would be cheaper).  Otherwise the guess is
-refused and the iterative solver runs.  Nothing is approximated: a refused
-guess costs one factorization, an accepted one is exact to rounding.
+refused, or corrected one row at a time (:func:`solve_working_set`), and
+OSQP runs when that fails too.  Nothing is approximated: a refused guess
+costs a factorization, an accepted one is exact to rounding.
 
 Working sets are per-row codes: inputs -1 / 0 / +1 (lower, free, upper);
 state rows 0 (inactive), +1 / -1 (held at the upper / lower bound, no slack),
