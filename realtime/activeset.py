@@ -33,17 +33,45 @@ import time
 
 import numpy as np
 
-from .qp import CondensedQP, QPSolution, unpack
-
-_POTRF = _POTRS = None
+from .qp import CondensedQP, QPSolution, lapack, unpack
 
 
 def _lapack():
-    global _POTRF, _POTRS
-    if _POTRF is None:
-        from scipy.linalg import get_lapack_funcs
-        _POTRF, _POTRS = get_lapack_funcs(("potrf", "potrs"), dtype=np.float64)
-    return _POTRF, _POTRS
+    return lapack("potrf"), lapack("potrs")
+
+
+def solve_unconstrained(qp: CondensedQP) -> QPSolution | None:
+    """The minimizer of the cost alone (the empty working set), when it meets every row exactly.
+
+    With no slack (s = 0) and every inequality inactive or just met, zero
+    multipliers satisfy the KKT conditions: the point is the optimum, exact up
+    to the Cholesky solve.  None when a row is violated.  This is
+    :func:`solve_working_set` of the empty set, written out because most
+    control steps end here: it takes 35 us where the general form takes 200.
+    """
+    t0 = time.perf_counter()
+    st = qp.structure
+    nu, nc = st.N * st.m, st.N * st.c
+    L, info = hessian_factor(qp)
+    if info != 0:
+        return None
+    v, info = lapack("potrs")(L, -qp.g[:nu], lower=1)
+    if info != 0 or not np.all(np.isfinite(v)):
+        return None
+    lo, hi = qp.lower, qp.upper
+    u_rows = qp.Tv @ v
+    if np.any(u_rows < lo[:nu]) or np.any(u_rows > hi[:nu]):
+        return None
+    h_rows = qp.HSu @ v
+    if np.any(h_rows > hi[nu:nu + nc]) or np.any(h_rows < lo[nu + nc:nu + 2 * nc]):
+        return None
+    z = np.concatenate([v, np.zeros(nc)])
+    u, s = unpack(qp, z)
+    y = np.zeros(st.n_rows)
+    y[nu + 2 * nc:] = -qp.g[nu:]           # the s >= 0 rows carry the slack prices (rho - |y_h| = rho)
+    return QPSolution(u=u, slack=s, status="optimal", raw_status="unconstrained optimum meets every row",
+                      iterations=0, solve_time=time.perf_counter() - t0, objective=qp.objective(z), z=z, y=y,
+                      phase="unconstrained")
 
 
 def hessian_factor(qp: CondensedQP):

@@ -227,7 +227,7 @@ class OSQPBackend:
         spent_iter, spent_time = 0, 0.0
         self.last_hard = None
         if self.unconstrained_first and not self._needs_slack:
-            sol = _solve_unconstrained(qp)
+            sol = activeset.solve_unconstrained(qp)
             if sol is not None:
                 return sol
         if self.active_set_guess and self._ws is not None and self._ws[0] is st:
@@ -364,38 +364,6 @@ class OSQPBackend:
         return QPSolution(u=u, slack=s, status=status, raw_status=str(info.status), iterations=int(info.iter),
                           solve_time=wall, objective=qp.objective(z), z=z, y=np.asarray(res.y, dtype=float),
                           phase="soft")
-
-
-def _solve_unconstrained(qp: CondensedQP) -> QPSolution | None:
-    """The minimizer of the QP's cost alone, when it meets every row of the slack-free QP exactly.
-
-    With no slack (s = 0) and every inequality inactive or just met, zero
-    multipliers satisfy the KKT conditions of the convex QP: the point is
-    its optimum, exact up to the Cholesky solve.  None when a row is violated.
-    """
-    t0 = time.perf_counter()
-    st = qp.structure
-    nu, nc = st.N * st.m, st.N * st.c
-    L, info = activeset.hessian_factor(qp)
-    if info != 0:
-        return None
-    v, info = activeset._lapack()[1](L, -qp.g[:nu], lower=1)
-    if info != 0 or not np.all(np.isfinite(v)):
-        return None
-    lo, hi = qp.lower, qp.upper
-    u_rows = qp.Tv @ v
-    if np.any(u_rows < lo[:nu]) or np.any(u_rows > hi[:nu]):
-        return None
-    h_rows = qp.HSu @ v
-    if np.any(h_rows > hi[nu:nu + nc]) or np.any(h_rows < lo[nu + nc:nu + 2 * nc]):
-        return None
-    z = np.concatenate([v, np.zeros(nc)])
-    u, s = unpack(qp, z)
-    y = np.zeros(st.n_rows)
-    y[nu + 2 * nc:] = -qp.g[nu:]           # the s >= 0 rows carry the slack prices (rho - |y_h| = rho)
-    return QPSolution(u=u, slack=s, status="optimal", raw_status="unconstrained optimum meets every row",
-                      iterations=0, solve_time=time.perf_counter() - t0, objective=qp.objective(z), z=z, y=y,
-                      phase="unconstrained")
 
 
 #: OSQP's infinity: bounds beyond it are clipped, as its Python interface does

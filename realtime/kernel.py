@@ -122,14 +122,13 @@ def zoh(A, dt: float):
     return out[0], out[1]
 
 
-def condense_lti(N, n, m, c, arrays_in, arrays_out) -> None:
-    """Call the kernel; ``arrays_in`` and ``arrays_out`` are C-contiguous float64 arrays (or addresses).
+def condense_lti(N, n, m, c, addresses_in, addresses_out) -> None:
+    """Call the kernel with the addresses of C-contiguous float64 data (see ``kernel.c``).
 
     In: A, B, K, aff, x0, xref, Q, P, R, H, hlb, hub, ulb, uub.
-    Out: Hvv, gv, Tv, HSu, e, t, ulo, uhi, hlo, hhi, constant (addresses may point into larger arrays).
+    Out: Hvv, gv, Tv, HSu, e, t, ulo, uhi, hlo, hhi, constant.
     """
     if not available():
         raise RuntimeError(f"the compiled condensing kernel is not available: {status}")
-    ptrs = [a if isinstance(a, int) else a.ctypes.data for a in (*arrays_in, *arrays_out)]
-    if _LIB(N, n, m, c, *ptrs) != 0:
+    if _LIB(N, n, m, c, *addresses_in, *addresses_out) != 0:
         raise MemoryError("condensing kernel: out of memory")

@@ -247,7 +247,8 @@ class QPSolution:
     objective: float
     z: np.ndarray = field(repr=False, default=None)
     y: np.ndarray = field(repr=False, default=None)
-    #: ``hard`` (the slack-free QP certified optimal) or ``soft`` (the full QP), OSQP only
+    #: how the OSQP backend found it: ``unconstrained``, ``active-set`` (exact shortcuts),
+    #: ``hard`` (slack-free QP, certified), ``hard-rejected``, ``soft`` (full QP), ``rescue``
     phase: str = ""
 
     @property
@@ -306,17 +307,6 @@ def build_qp(problem, condensed: Condensed | None = None, K: np.ndarray | None =
 
 
 @lru_cache(maxsize=32)
-def _bound_templates(N: int, m: int, c: int) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) of the QP rows with the fixed parts (slack rows, one-sided infinities) filled."""
-    nu, nc = N * m, N * c
-    lo = np.concatenate([np.zeros(nu), np.full(nc, -INF), np.zeros(2 * nc)])
-    hi = np.concatenate([np.zeros(nu + nc), np.full(2 * nc, INF)])
-    lo.setflags(write=False)
-    hi.setflags(write=False)
-    return lo, hi
-
-
-@lru_cache(maxsize=32)
 def _kernel_layout(N: int, n: int, m: int, c: int):
     """Offsets (in doubles) of the kernel's inputs and outputs in one buffer each, and the fixed output parts."""
     nu, nc = N * m, N * c
@@ -331,10 +321,9 @@ def _kernel_layout(N: int, n: int, m: int, c: int):
             at += size
         return out, at
     (i_off, i_size), (o_off, o_size) = offsets(ins), offsets(outs)
-    template = np.zeros(o_size)                     # the output parts the kernel does not write
-    lo_t, hi_t = _bound_templates(N, m, c)
-    template[slice(*o_off["lo"])] = lo_t
-    template[slice(*o_off["hi"])] = hi_t
+    template = np.zeros(o_size)     # the parts the kernel does not write: slack rows, one-sided infinities
+    template[o_off["lo"][0] + nu:][:nc] = -INF
+    template[o_off["hi"][0] + nu + nc:][:2 * nc] = INF
     template.setflags(write=False)
     return i_off, i_size, o_off, template
 
@@ -414,17 +403,17 @@ def shift_duals(st: Structure, y: np.ndarray) -> np.ndarray:
 
 def to_decisions(qp: CondensedQP, u: np.ndarray) -> np.ndarray:
     """v with Tv v + t = u (inverts the pre-stabilized input map; lower triangular)."""
-    global _TRTRS
-    if _TRTRS is None:
-        from scipy.linalg import get_lapack_funcs
-        _TRTRS = get_lapack_funcs("trtrs", dtype=np.float64)
-    v, info = _TRTRS(qp.Tv, np.ravel(u) - qp.free_u, lower=1)
+    v, info = lapack("trtrs")(qp.Tv, np.ravel(u) - qp.free_u, lower=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"the input map Tv is singular (LAPACK trtrs info {info})")
     return v
 
 
-_TRTRS = None
+@lru_cache(maxsize=8)
+def lapack(name: str):
+    """The float64 LAPACK routine ``name`` (called directly: scipy's wrappers cost more than the work here)."""
+    from scipy.linalg import get_lapack_funcs
+    return get_lapack_funcs(name, dtype=np.float64)
 
 
 def stabilizing_gain(problem) -> np.ndarray:

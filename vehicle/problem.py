@@ -381,6 +381,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     names = plant_states(p)
     u = check_speed(plant_x[names.index("u")])
     N = settings.N
+    tire = tire or _default_tire(p)          # once here, not in every stage's operating point
     op0, d0 = _stage_model(p, settings, plant_x, W0, tire, bank, zoh)
     states = d0.states
     n = len(states)
@@ -399,7 +400,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             stages.append(_stage_model(p, settings, xs, W0 + G @ u_prev[jj], tire, bank, zoh)[1])
     elif mode == "trajectory":
         mode = "paper (first step of trajectory mode)"
-    time_invariant = len(stages) == 1 or all(d is d0 for d in stages)
+    time_invariant = all(d is d0 for d in stages)
     if time_invariant:  # read-only views: no copies on the realtime path
         A, B, Ed = _repeat(d0.Ad, N), _repeat(d0.Bd @ G, N), _repeat(d0.Ed, N)
         Dd, Cphi, Ckap = _repeat(d0.Dd, N), _repeat(d0.Cd_phi, N), _repeat(d0.Cd_kappa, N)
@@ -421,14 +422,15 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     lo, hi = np.empty(m), np.empty(m)
     Fz, Fy = op0.tires.F_z, op0.tires.F_y
     slip_caps = None
-    if settings.slip_torque_bound and "wheel_speed" in settings.constraints and "torque" in "".join(decisions):
+    if settings.slip_torque_bound and "wheel_speed" in settings.constraints and any(
+            d.startswith("torque_") for d in decisions):
         # the bound must hold through the sample: take it at the state now and at the one the
         # held actuation leads to (load transfer and slip angle build up within dt)
         x1 = dict(zip(states, d0.Ad @ x0 + d0.Ed @ W0 + d0.Dd + d0.Cd_phi * bank))
         roll = vhs.ROLL_SIGN if p.model == "vhs" else 1.0
         a1 = wheel_slips(p, u, x1["v_y"], x1["r"], W0[1::2])[0]
         f1 = wheel_loads(p, roll * x1["phi"], roll * x1["phi_dot"], bank)
-        drive, brake = slip_limit_torques(p, tire or _default_tire(p), np.concatenate([op0.tires.alpha, a1]),
+        drive, brake = slip_limit_torques(p, tire, np.concatenate([op0.tires.alpha, a1]),
                                           np.concatenate([Fz, f1]))
         slip_caps = (np.minimum(drive[:4], drive[4:]), np.minimum(brake[:4], brake[4:]))
     circle = friction_circle_torque(p, Fz, Fy).tolist() if settings.friction_circle else None
@@ -478,6 +480,7 @@ def slip_limit_torques(p: VehicleParams, tire, alpha, F_z) -> tuple[np.ndarray, 
 
 @lru_cache(maxsize=16)
 def _default_tire(p: VehicleParams):
+    """The vehicle file's tire law, made once per vehicle."""
     from .tires import make_tire
     return make_tire(p)
 
