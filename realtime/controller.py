@@ -133,7 +133,8 @@ class RealtimeMPC:
         prev_plan = None if self._prev is None else (self._prev.plan_x, self._prev.plan_u)
         problem = build_problem(self.params, self.settings, plant_x, W0, x_ref, tire=self.tire, bank=bank,
                                 kappa=kappa, y_ref=y_ref, psi_ref=psi_ref, previous_plan=prev_plan,
-                                zoh=kernel.zoh if kernel.enabled and kernel.available() else None)
+                                zoh=kernel.zoh if kernel.enabled and kernel.available() else None,
+                                stage=kernel.stage)
         t1 = time.perf_counter()
         if self._K is None or self.refresh_gain:
             self._K = stabilizing_gain(problem)

@@ -227,3 +227,192 @@ int latstab_zoh(int n, const double *A, double dt, double *Ad, double *Gam) {
     free(X);
     return 0;
 }
+
+/* ------------------------------------------------------------------------------------------
+ * One stage's linear model at the measured state: the numpy path of vehicle/ in one call.
+ *
+ * The same arithmetic as vehicle.models.operating_point (slips, loads, the tire law's
+ * linearization), vehicle.models.common.assemble on the vehicle's ModelStructure,
+ * vehicle.discretize.discretize with the ZOH above, and, with caps, the torque caps of
+ * vehicle.problem (slip_limit_torques at the current and the free-step state, and the
+ * friction circle).  realtime/kernel.py packs the inputs; tests/realtime compare it with
+ * the numpy path for every tire law, both vehicles and both variants.
+ *
+ * iopt: n, col_v, col_r, col_omega (-1: none), slip_law, tire kind (0 Dugoff tan,
+ *       1 Dugoff small angle, 2 Pacejka, 3 linear), caps, col_phi, col_phidot,
+ *       wheel states (1: the plant's omega give the slip ratios; 0: omega = u/R_w, sigma = 0)
+ * dp:   STAGE_* offsets below
+ * x0:   the model state (n), for the free step of the caps
+ * Out:  Ad (n n), Ed (n 8), Dd, Cd_phi, Cd_kappa (n each), A (n n), E (n 8), D (n),
+ *       tires alpha, sigma, F_z, F_x, F_y, c_alpha, c_sigma (4 each),
+ *       caps drive, brake, circle (4 each).
+ * Returns 0, -1 (ZOH failed or out of memory) or -2 (a result is not finite).
+ * ------------------------------------------------------------------------------------------ */
+enum {
+    ST_U = 0, ST_VY, ST_R, ST_PHI, ST_PHID, ST_OMEGA,   /* plant: phi in the ISO sign; omega 4 */
+    ST_W0 = ST_OMEGA + 4,                              /* 8 */
+    ST_BANK = ST_W0 + 8, ST_DT, ST_A, ST_S = ST_A + 4, ST_SIDE = ST_S + 4, ST_SHARE = ST_SIDE + 4,
+    ST_MASS = ST_SHARE + 4, ST_G, ST_C1, ST_C2, ST_RW, ST_TIRE, /* C_alpha, C_sigma, mu, C, E */
+    ST_LAMBDA = ST_TIRE + 5, ST_MUX, ST_MUY, ST_ROLL, ST_FLOOR, ST_SIZE
+};
+
+static void tire_eval(int kind, const double *tp, double floor_, double alpha, double sigma, double Fz,
+                      double *Fx, double *Fy, double *ca, double *cs) {
+    double Ca = tp[0], Cs = tp[1], mu = tp[2];
+    if (kind == 0 || kind == 1) {
+        double t, J;
+        if (kind == 0) { double c = cos(alpha); t = tan(alpha); J = 1.0 / (c * c); }
+        else { t = alpha; J = 1.0; }
+        double a = Cs * sigma, b = Ca * t;
+        double S2 = a * a + b * b + floor_ * floor_;
+        double lam = mu * Fz * (1 + sigma) / (2 * sqrt(S2));
+        int sat = lam >= 1;
+        double f = sat ? 1.0 : lam * (2 - lam);
+        double df = sat ? 0.0 : 2 * (1 - lam);
+        double one_s = 1 + sigma;
+        double rho = b * b / S2;
+        *ca = Ca * J / one_s * (f - df * lam * rho);
+        double dlam = lam / one_s - lam * a * Cs / S2;
+        double dg = df * dlam / one_s - f / (one_s * one_s);
+        *cs = Cs * (f / one_s + sigma * dg);
+        *Fx = a * f / one_s;
+        *Fy = b * f / one_s;
+    } else if (kind == 2) {
+        double C = tp[3], E = tp[4], D = mu * Fz;
+        double st[2] = {sigma, alpha}, stiff[2] = {Cs, Ca}, F[2], dF[2];
+        for (int k = 0; k < 2; ++k) {
+            double B = stiff[k] / (C * D), bs = B * st[k];
+            double phi = bs - E * (bs - atan(bs));
+            double dphi = B - E * (B - B / (1 + bs * bs));
+            F[k] = D * sin(C * atan(phi));
+            dF[k] = D * cos(C * atan(phi)) * C * dphi / (1 + phi * phi);
+        }
+        *Fx = F[0]; *Fy = F[1]; *cs = dF[0]; *ca = dF[1];
+    } else {
+        *Fx = Cs * sigma; *Fy = Ca * alpha; *ca = Ca; *cs = Cs;
+    }
+}
+
+/* slip angle of wheel i at (u, v_y, r) and steer delta */
+static double slip_angle(const double *dp, int i, double u, double vy, double r, double delta) {
+    return delta - atan((vy + dp[ST_A + i] * r) / (u - dp[ST_S + i] * r));
+}
+
+/* normal load of wheel i at roll phi, phi_dot (ISO sign) */
+static double wheel_load(const double *dp, int i, double phi, double phid) {
+    double mg = dp[ST_MASS] * dp[ST_G], share = dp[ST_SHARE + i];
+    double transfer = mg * (dp[ST_C1] * phi + dp[ST_C2] * phid);
+    return mg * cos(dp[ST_BANK]) * share / 2 + dp[ST_SIDE + i] * share * transfer;
+}
+
+int latstab_stage(const int *iopt, const double *dp, const double *x0,
+                  const double *Astruct, const double *BL, const double *Tfix, const double *Edir,
+                  const double *Cphi, const double *Ckap, double *out) {
+    int n = iopt[0], col_v = iopt[1], col_r = iopt[2], col_om = iopt[3], slip = iopt[4], kind = iopt[5];
+    int caps = iopt[6], col_phi = iopt[7], col_phid = iopt[8], wheels = iopt[9];
+    size_t nn = (size_t)n * n;
+    double *Ad = out, *Ed = Ad + nn, *Dd = Ed + 8 * n, *Cdp = Dd + n, *Cdk = Cdp + n;
+    double *A = Cdk + n, *E = A + nn, *D = E + 8 * n, *tires = D + n, *cap = tires + 28;
+    double *alpha = tires, *sigma = tires + 4, *Fz = tires + 8, *Fx = tires + 12, *Fy = tires + 16;
+    double *ca = tires + 20, *cs = tires + 24;
+    const double *tp = dp + ST_TIRE, *W0 = dp + ST_W0;
+    double u = dp[ST_U], vy = dp[ST_VY], r = dp[ST_R], Rw = dp[ST_RW], fl = dp[ST_FLOOR];
+    double omega[4];
+    for (int i = 0; i < 4; ++i) {
+        double delta = W0[2 * i + 1];
+        alpha[i] = slip_angle(dp, i, u, vy, r, delta);
+        if (wheels) {
+            omega[i] = dp[ST_OMEGA + i];
+            double vwx = (u - dp[ST_S + i] * r) * cos(delta) + (vy + dp[ST_A + i] * r) * sin(delta);
+            sigma[i] = (Rw * omega[i] - vwx) / vwx;
+        } else {
+            omega[i] = u / Rw;
+            sigma[i] = 0.0;
+        }
+        Fz[i] = wheel_load(dp, i, dp[ST_PHI], dp[ST_PHID]);
+        tire_eval(kind, tp, fl, alpha[i], sigma[i], Fz[i], Fx + i, Fy + i, ca + i, cs + i);
+    }
+    /* tire rows f = B1 x + B2 W + D1 (8 x n, 8 x 8, 8) */
+    double B1[8 * 16], B2[64], D1[8];
+    if (n > 16) return -1;
+    memset(B1, 0, sizeof(double) * 8 * n);
+    memset(B2, 0, sizeof B2);
+    memset(D1, 0, sizeof D1);
+    for (int i = 0; i < 4; ++i) {
+        int row = 2 * i + 1;
+        AT(B1, n, row, col_v) = -ca[i] / u;
+        AT(B1, n, row, col_r) = -dp[ST_A + i] * ca[i] / u;
+        B2[row * 8 + row] = ca[i];
+        D1[row] = Fy[i] - ca[i] * alpha[i];
+        row = 2 * i;
+        if (slip) {
+            double vc = u - dp[ST_S + i] * r;
+            double dsw = Rw / vc, dsr = Rw * omega[i] * dp[ST_S + i] / (vc * vc);
+            AT(B1, n, row, col_om + i) = cs[i] * dsw;
+            AT(B1, n, row, col_r) += cs[i] * dsr;
+            D1[row] = Fx[i] - cs[i] * (dsw * omega[i] + dsr * r);
+        } else {
+            B2[row * 8 + row] = 1.0 / Rw;
+        }
+    }
+    /* to_body = BL L_w + T_fixed (n x 8) */
+    double TB[16 * 8];
+    for (int i = 0; i < 4; ++i) {
+        double c = cos(W0[2 * i + 1]), s = sin(W0[2 * i + 1]);
+        for (int k = 0; k < n; ++k) {
+            double bx = AT(BL, 8, k, 2 * i), by = AT(BL, 8, k, 2 * i + 1);
+            AT(TB, 8, k, 2 * i) = bx * c + by * s + AT(Tfix, 8, k, 2 * i);
+            AT(TB, 8, k, 2 * i + 1) = by * c - bx * s + AT(Tfix, 8, k, 2 * i + 1);
+        }
+    }
+    ab(n, 8, n, TB, B1, A);
+    for (size_t i = 0; i < nn; ++i) A[i] += Astruct[i];
+    ab(n, 8, 8, TB, B2, E);
+    for (int i = 0; i < 8 * n; ++i) E[i] += Edir[i];
+    ax(n, 8, TB, D1, D);
+    /* ZOH: Ad, Gam; Ed = Gam E, Dd = Gam D, Cd = Gam C */
+    double *Gam = malloc(sizeof(double) * nn);
+    if (!Gam) return -1;
+    if (latstab_zoh(n, A, dp[ST_DT], Ad, Gam) != 0) { free(Gam); return -1; }
+    ab(n, n, 8, Gam, E, Ed);
+    ax(n, n, Gam, D, Dd);
+    ax(n, n, Gam, Cphi, Cdp);
+    ax(n, n, Gam, Ckap, Cdk);
+    free(Gam);
+    if (caps) {
+        /* free step of the held actuation: x1 = Ad x0 + Ed W0 + Dd + Cd_phi bank */
+        double x1[16], bank = dp[ST_BANK], roll = dp[ST_ROLL], lam = dp[ST_LAMBDA];
+        for (int k = 0; k < n; ++k) {
+            double acc = Dd[k] + Cdp[k] * bank;
+            for (int j = 0; j < n; ++j) acc += AT(Ad, n, k, j) * x0[j];
+            for (int j = 0; j < 8; ++j) acc += AT(Ed, 8, k, j) * W0[j];
+            x1[k] = acc;
+        }
+        double sig[2] = {lam / (1 - lam), -lam};
+        for (int i = 0; i < 4; ++i) {
+            double a1 = slip_angle(dp, i, u, x1[col_v], x1[col_r], W0[2 * i + 1]);
+            double f1 = wheel_load(dp, i, roll * x1[col_phi], roll * x1[col_phid]);
+            double pts[2][2] = {{alpha[i], Fz[i]}, {a1, f1}}, best[2];
+            for (int side = 0; side < 2; ++side) {
+                best[side] = INFINITY;
+                for (int k = 0; k < 2; ++k) {
+                    double fx, fy, d1, d2;
+                    tire_eval(kind, tp, fl, pts[k][0], sig[side], pts[k][1], &fx, &fy, &d1, &d2);
+                    double v = Rw * fabs(fx);
+                    if (v < best[side]) best[side] = v;
+                }
+            }
+            cap[i] = best[0];
+            cap[4 + i] = best[1];
+            double ratio = Fy[i] / (dp[ST_MUY] * Fz[i]);
+            ratio = ratio < -1 ? -1 : (ratio > 1 ? 1 : ratio);
+            cap[8 + i] = Rw * dp[ST_MUX] * Fz[i] * sqrt(1 - ratio * ratio);
+        }
+    } else {
+        for (int i = 0; i < 12; ++i) cap[i] = 0.0;
+    }
+    size_t total = 2 * nn + 16 * (size_t)n + 4 * (size_t)n + 40;
+    for (size_t i = 0; i < total; ++i)
+        if (!isfinite(out[i])) return -2;
+    return 0;
+}

@@ -25,6 +25,7 @@ import shutil
 import subprocess
 import sysconfig
 import tempfile
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,7 @@ enabled = True
 
 _LIB = None
 _ZOH = None
+_STAGE = None
 _TRIED = False
 #: why the kernel is or is not in use (for ``latstab bench`` and error reports)
 status = "not loaded yet"
@@ -74,7 +76,7 @@ def _build(target: Path) -> None:
 
 
 def _load():
-    global _LIB, _ZOH, _TRIED, status
+    global _LIB, _ZOH, _STAGE, _TRIED, status
     _TRIED = True
     if os.environ.get(ENV_SWITCH, "1") == "0":
         status = f"disabled by {ENV_SWITCH}=0"
@@ -94,7 +96,10 @@ def _load():
     z = lib.latstab_zoh
     z.restype = ctypes.c_int
     z.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p, ctypes.c_void_p]
-    _LIB, _ZOH = fn, z
+    s = lib.latstab_stage
+    s.restype = ctypes.c_int
+    s.argtypes = [ctypes.c_void_p] * 10
+    _LIB, _ZOH, _STAGE = fn, z, s
     status = f"compiled ({target})"
     return fn
 
@@ -132,3 +137,136 @@ def condense_lti(N, n, m, c, addresses_in, addresses_out) -> None:
         raise RuntimeError(f"the compiled condensing kernel is not available: {status}")
     if _LIB(N, n, m, c, *addresses_in, *addresses_out) != 0:
         raise MemoryError("condensing kernel: out of memory")
+
+
+# --- one stage's linear model (latstab_stage) ----------------------------------------------
+
+#: dp layout of latstab_stage (kernel.c's ST_* enum)
+_ST = dict(U=0, VY=1, R=2, PHI=3, PHID=4, OMEGA=5, W0=9, BANK=17, DT=18, A=19, S=23, SIDE=27, SHARE=31,
+           MASS=35, G=36, C1=37, C2=38, RW=39, TIRE=40, LAMBDA=45, MUX=46, MUY=47, ROLL=48, FLOOR=49, SIZE=50)
+
+
+def _tire_code(tire):
+    """(kind, [C_alpha, C_sigma, mu, C, E]) for the tire laws the kernel knows, else None."""
+    from vehicle.tires import DugoffTire, LinearTire, PacejkaTire
+    t = type(tire)
+    if t is DugoffTire and tire.form in ("tan", "small_angle"):
+        return (0 if tire.form == "tan" else 1), [tire.C_alpha, tire.C_sigma, tire.mu, 0.0, 0.0]
+    if t is PacejkaTire:
+        return 2, [tire.C_alpha, tire.C_sigma, tire.mu, tire.C, tire.E]
+    if t is LinearTire:
+        return 3, [tire.C_alpha, tire.C_sigma, 0.0, 0.0, 0.0]
+    return None
+
+
+@lru_cache(maxsize=64)
+def _stage_constants(p, tire):
+    """(dp template, tire kind, plant-state indices) per vehicle and tire law, or None (numpy path)."""
+    from vehicle.derived import _corners, rollover_coefficients
+    from vehicle.models import vhs
+    from vehicle.params import GRAVITY
+    from vehicle.plant import plant_states
+    from vehicle.tires import DUGOFF_S_FLOOR
+    code = _tire_code(tire)
+    if code is None:
+        return None
+    names = plant_states(p)
+    a, s, side, share = _corners(p)
+    dp = np.zeros(_ST["SIZE"])
+    for key, vals in (("A", a), ("S", s), ("SIDE", side), ("SHARE", share), ("TIRE", code[1])):
+        dp[_ST[key]:_ST[key] + len(vals)] = vals
+    c1, c2 = rollover_coefficients(p)
+    dp[[_ST["MASS"], _ST["G"], _ST["C1"], _ST["C2"], _ST["RW"], _ST["LAMBDA"], _ST["MUX"], _ST["MUY"],
+        _ST["ROLL"], _ST["FLOOR"]]] = [p.m, GRAVITY, c1, c2, p.R_w, p.lambda_max, p.mu_x, p.mu_y,
+                                       vhs.ROLL_SIGN if p.model == "vhs" else 1.0, DUGOFF_S_FLOOR]
+    omega = [names.index(f"omega_{w}") for w in ("fl", "fr", "rl", "rr")] if "omega_fl" in names else []
+    index = np.array([names.index(k) for k in ("u", "v_y", "r", "phi", "phi_dot")] + omega)
+    dp.setflags(write=False)
+    return dp, code[0], index
+
+
+@lru_cache(maxsize=256)
+def _stage_options(struct, kind: int, wheels: bool) -> tuple:
+    """(iopt with and without caps, output size, slices of the output, addresses of the structure's
+    arrays) of a model structure, tire law and plant (with wheel states or not)."""
+    st = struct.states
+    n = len(st)
+    iopt = np.array([n, struct.col_v, struct.col_r, struct.col_omega, int(struct.slip_law), kind, 0,
+                     st.index("phi"), st.index("phi_dot"), int(wheels)], dtype=np.int32)
+    with_caps = iopt.copy()
+    with_caps[6] = 1
+    for a in (iopt, with_caps):
+        a.setflags(write=False)
+    sizes = [n * n, 8 * n, n, n, n, n * n, 8 * n, n, 28, 12]
+    ends = np.cumsum(sizes).tolist()
+    cuts = [slice(e - s, e) for s, e in zip(sizes, ends)]
+    arrays = (struct.A_struct, struct.BL, struct.T_fixed, struct.E_direct, struct.C_phi, struct.C_kappa)
+    # the structure is cached and read-only: its addresses hold as long as this entry does
+    return iopt, with_caps, ends[-1], cuts, tuple(a.ctypes.data for a in arrays)
+
+
+def stage(p, settings, plant_x, W0, tire, bank: float = 0.0, x0=None):
+    """One stage's (OperatingPoint, DiscreteModel, caps) in one compiled call, or None.
+
+    The hook :func:`vehicle.problem.build_problem` accepts as ``stage``: the same
+    numbers as its numpy path (operating point, linear model, ZOH and, given the
+    model state ``x0``, the torque caps: ``caps = (drive, brake, circle)``, each (4,)
+    [N m]).  None (the caller then takes the numpy path) when the kernel is off,
+    the discretization is not ZOH, the tire law is not one the kernel knows, or a
+    result is not finite.
+    """
+    if not (enabled and available()) or settings.discretization != "zoh":
+        return None
+    consts = _stage_constants(p, tire)
+    if consts is None:
+        return None
+    dp0, kind, index = consts
+    x = np.asarray(plant_x, dtype=float)
+    u = float(x[index[0]])
+    struct = _model_structure()(p, u, settings.variant, settings.path_model)
+    iopt, iopt_caps, size, cuts, addr = _stage_options(struct, kind, index.size > 5)
+    dp = dp0.copy()
+    wheels = index.size > 5
+    dp[:index.size] = x[index]
+    W0 = np.asarray(W0, dtype=float)
+    dp[9:17] = W0
+    dp[17], dp[18] = bank, settings.dt
+    if x0 is not None:
+        x0 = np.ascontiguousarray(x0, dtype=float)
+    out = np.empty(size)
+    rc = _STAGE((iopt if x0 is None else iopt_caps).ctypes.data, dp.ctypes.data,
+                x0.ctypes.data if x0 is not None else None, *addr, out.ctypes.data)
+    if rc != 0:
+        return None
+    return _stage_result(p, settings, struct, u, W0, dp, wheels, out, cuts, x0 is not None)
+
+
+def _stage_result(p, settings, struct, u, W0, dp, wheels, out, cuts, caps):
+    from vehicle.discretize import DiscreteModel
+    from vehicle.models import LinearModel, OperatingPoint, actuator_matrix
+    from vehicle.tires import TireLinearization
+    n = len(struct.states)
+    Ad, Ed, Dd, Cdp, Cdk, A, E, D, tv, cv = (out[c] for c in cuts)
+    tv = tv.reshape(7, 4)
+    op = OperatingPoint(speed=u, actuation=W0, tires=TireLinearization(*tv), yaw_rate=float(dp[2]),
+                        omega=dp[5:9].copy() if wheels else np.full(4, u / p.R_w))
+    T_w = actuator_matrix(settings.actuators)
+    E, Ed = E.reshape(n, 8), Ed.reshape(n, 8)
+    model = LinearModel(kind=struct.kind, variant=settings.variant, states=struct.states, inputs=_actuators(),
+                        A=A.reshape(n, n), E=E, B=E @ T_w, D=D, C_phi=struct.C_phi, C_kappa=struct.C_kappa,
+                        T_w=T_w, speed=u)
+    d = DiscreteModel(model=model, dt=float(settings.dt), method="zoh", Ad=Ad.reshape(n, n), Ed=Ed, Bd=Ed @ T_w,
+                      Dd=Dd, Cd_phi=Cdp, Cd_kappa=Cdk)
+    return op, d, ((cv[:4], cv[4:8], cv[8:]) if caps else None)
+
+
+@lru_cache(maxsize=1)
+def _model_structure():
+    from vehicle.models import model_structure
+    return model_structure
+
+
+@lru_cache(maxsize=1)
+def _actuators():
+    from vehicle.geometry import ACTUATORS
+    return ACTUATORS

@@ -29,7 +29,8 @@ from .derived import (check_speed, friction_circle_torque, rollover_coefficients
                       wheel_speed_bounds, yaw_rate_bound)
 from .discretize import METHODS, discretize
 from .geometry import ACTUATORS, WHEELS
-from .models import VARIANTS, ACTUATOR_CONFIGS, linear_model, model_state, operating_point
+from .models import (VARIANTS, ACTUATOR_CONFIGS, actuator_matrix, linear_model, model_state, model_structure,
+                     operating_point)
 from .models import vhs
 from .params import VehicleParams
 from .plant import plant_states
@@ -324,7 +325,16 @@ def _static(p: VehicleParams, settings: MPCSettings, states: tuple, u: float) ->
         mid, half = (h_lb + h_ub) / 2, (h_ub - h_lb) / 2 * (1 - settings.constraint_margin)
         h_lb, h_ub = mid - half, mid + half
     scale = np.maximum(np.maximum(np.abs(h_lb), np.abs(h_ub)), 1e-9)
+    # decision i moves actuator w_index[i] (a tied steer: the left one's value is W0's reference);
+    # absolute bounds Q_min..Q_max or -delta_max..delta_max; torque decisions' rows and wheels
+    w_index = np.array([int(np.argmax(G[:, i])) for i in range(m)])
+    torque = np.array([d.startswith("torque_") for d in decisions])
+    lo_abs = np.where(torque, p.Q_min, -p.delta_max)
+    hi_abs = np.where(torque, p.Q_max, p.delta_max)
     out = {"decisions": decisions, "G": G, "Q": Q, "R": R, "P": P, "H": H, "h_lb": h_lb, "h_ub": h_ub,
+           "TG": actuator_matrix(settings.actuators) @ G, "w_index": w_index, "lo_abs": lo_abs, "hi_abs": hi_abs,
+           "torque_rows": np.flatnonzero(torque), "torque_wheels": w_index[torque] // 2,
+           "slip_caps": bool(settings.slip_torque_bound and "wheel_speed" in settings.constraints and torque.any()),
            "names": names, "rho": settings.slack_penalty / scale,
            "rho_quadratic": (settings.slack_quadratic * settings.slack_penalty / scale**2
                              if settings.slack_quadratic else None)}
@@ -340,10 +350,35 @@ def _stage_model(p, settings, x_plant, W, tire, bank, zoh=None):
     return op, discretize(lm, settings.dt, settings.discretization, zoh=zoh)
 
 
+def numpy_stage(p: VehicleParams, settings: MPCSettings, plant_x, W0, tire, bank: float = 0.0, x0=None, zoh=None):
+    """One stage's (OperatingPoint, DiscreteModel, caps) by the numpy path.
+
+    ``caps`` (given the model state ``x0``, else None) is (drive, brake, circle), each (4,)
+    [N m]: the slip-limit torques (:func:`slip_limit_torques`) the smaller of at the
+    current state and at the state the held actuation leads to in one sample (load
+    transfer and slip angle build up within dt), and the friction-circle torques
+    (:func:`vehicle.derived.friction_circle_torque`).  The realtime controller's
+    compiled ``realtime.kernel.stage`` computes the same in one call.
+    """
+    op, d = _stage_model(p, settings, plant_x, W0, tire, bank, zoh)
+    if x0 is None:
+        return op, d, None
+    u = op.speed
+    Fz, Fy = op.tires.F_z, op.tires.F_y
+    states = d.states
+    x1 = dict(zip(states, d.Ad @ x0 + d.Ed @ W0 + d.Dd + d.Cd_phi * bank))
+    roll = vhs.ROLL_SIGN if p.model == "vhs" else 1.0
+    a1 = wheel_slips(p, u, x1["v_y"], x1["r"], W0[1::2])[0]
+    f1 = wheel_loads(p, roll * x1["phi"], roll * x1["phi_dot"], bank)
+    drive, brake = slip_limit_torques(p, tire, np.concatenate([op.tires.alpha, a1]), np.concatenate([Fz, f1]))
+    return op, d, (np.minimum(drive[:4], drive[4:]), np.minimum(brake[:4], brake[4:]),
+                   friction_circle_torque(p, Fz, Fy))
+
+
 def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, W0: np.ndarray,
                   x_ref: np.ndarray, *, tire=None, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
                   psi_ref: float = 0.0, previous_plan: tuple | None = None, measured_x: np.ndarray | None = None,
-                  zoh=None) -> MPCProblem:
+                  zoh=None, stage=None) -> MPCProblem:
     """Build one step's MPC problem from the (measured) plant state.
 
     Parameters
@@ -373,6 +408,10 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     zoh : callable, optional
         Exact ZOH (A, dt) -> (Ad, Gam) replacing scipy's augmented expm (see
         :func:`vehicle.discretize.discretize`).
+    stage : callable, optional
+        (p, settings, plant_x, W0, tire, bank, x0) -> the first stage's (op, model,
+        caps) as :func:`numpy_stage` returns them, or None to take the numpy path
+        (the realtime controller passes its compiled ``realtime.kernel.stage``).
     """
     plant_x = np.asarray(plant_x, float)
     W0 = np.asarray(W0, float)
@@ -382,12 +421,17 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     u = check_speed(plant_x[names.index("u")])
     N = settings.N
     tire = tire or _default_tire(p)          # once here, not in every stage's operating point
-    op0, d0 = _stage_model(p, settings, plant_x, W0, tire, bank, zoh)
-    states = d0.states
+    struct = model_structure(p, u, settings.variant, settings.path_model)
+    states = struct.states
     n = len(states)
     st = _static(p, settings, states, u)
-    decisions, G, m = st["decisions"], st["G"], st["G"].shape[1]
-    x0 = model_state(p, plant_x, d0.model, y_ref=y_ref, psi_ref=psi_ref)
+    decisions, G = st["decisions"], st["G"]
+    x0 = model_state(p, plant_x, struct, y_ref=y_ref, psi_ref=psi_ref)
+    caps_x0 = x0 if st["slip_caps"] else None
+    first = stage(p, settings, plant_x, W0, tire, bank, caps_x0) if stage is not None else None
+    if first is None:
+        first = numpy_stage(p, settings, plant_x, W0, tire, bank, caps_x0, zoh)
+    op0, d0, caps = first
     stages = [d0] * N
     mode = settings.linearization
     if mode == "trajectory" and previous_plan is not None:
@@ -400,9 +444,9 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             stages.append(_stage_model(p, settings, xs, W0 + G @ u_prev[jj], tire, bank, zoh)[1])
     elif mode == "trajectory":
         mode = "paper (first step of trajectory mode)"
-    time_invariant = all(d is d0 for d in stages)
+    time_invariant = len(stages) == N and all(d is d0 for d in stages)
     if time_invariant:  # read-only views: no copies on the realtime path
-        A, B, Ed = _repeat(d0.Ad, N), _repeat(d0.Bd @ G, N), _repeat(d0.Ed, N)
+        A, B, Ed = _repeat(d0.Ad, N), _repeat(d0.Ed @ st["TG"], N), _repeat(d0.Ed, N)
         Dd, Cphi, Ckap = _repeat(d0.Dd, N), _repeat(d0.Cd_phi, N), _repeat(d0.Cd_kappa, N)
     else:
         A = np.stack([d.Ad for d in stages])
@@ -412,45 +456,30 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         Cphi = np.stack([d.Cd_phi for d in stages])
         Ckap = np.stack([d.Cd_kappa for d in stages])
     x_ref = np.asarray(x_ref, float)
-    x_ref = np.tile(x_ref, (N, 1)) if x_ref.ndim == 1 and x_ref.shape == (n,) else x_ref
-    if x_ref.shape != (N, n) or not np.all(np.isfinite(x_ref)):
+    if x_ref.shape == (n,):
+        x_ref = _repeat(x_ref, N)
+    if x_ref.shape != (N, n) or not np.isfinite(x_ref).all():
         raise ValueError(f"x_ref must be finite with shape ({n},) or ({N}, {n}), got {x_ref.shape}")
     Q, R, P = st["Q"], st["R"], st["P"]
     if P is None:
         P = solve_discrete_are(d0.Ad, d0.Bd @ G, Q, R)
-    # input bounds on increments (paper eq. input constraints, MODEL_NOTES 4)
-    lo, hi = np.empty(m), np.empty(m)
-    Fz, Fy = op0.tires.F_z, op0.tires.F_y
-    slip_caps = None
-    if settings.slip_torque_bound and "wheel_speed" in settings.constraints and any(
-            d.startswith("torque_") for d in decisions):
-        # the bound must hold through the sample: take it at the state now and at the one the
-        # held actuation leads to (load transfer and slip angle build up within dt)
-        x1 = dict(zip(states, d0.Ad @ x0 + d0.Ed @ W0 + d0.Dd + d0.Cd_phi * bank))
-        roll = vhs.ROLL_SIGN if p.model == "vhs" else 1.0
-        a1 = wheel_slips(p, u, x1["v_y"], x1["r"], W0[1::2])[0]
-        f1 = wheel_loads(p, roll * x1["phi"], roll * x1["phi_dot"], bank)
-        drive, brake = slip_limit_torques(p, tire, np.concatenate([op0.tires.alpha, a1]),
-                                          np.concatenate([Fz, f1]))
-        slip_caps = (np.minimum(drive[:4], drive[4:]), np.minimum(brake[:4], brake[4:]))
-    circle = friction_circle_torque(p, Fz, Fy).tolist() if settings.friction_circle else None
-    for i, name in enumerate(decisions):
-        kind, wheel = name.split("_", 1)
-        if kind == "torque":
-            k = WHEELS.index(wheel)
-            Q0 = W0[2 * k]
-            lo[i], hi[i] = p.Q_min - Q0, p.Q_max - Q0
-            if circle is not None:
-                cap = circle[k]
-                lo[i], hi[i] = max(lo[i], -cap - Q0), min(hi[i], cap - Q0)
-            if slip_caps is not None:
-                lo[i], hi[i] = max(lo[i], -slip_caps[1][k] - Q0), min(hi[i], slip_caps[0][k] - Q0)
-        else:
-            k = 0 if wheel == "front" else WHEELS.index(wheel)
-            d0s = W0[2 * k + 1]
-            lo[i], hi[i] = -p.delta_max - d0s, p.delta_max - d0s
-        if lo[i] > hi[i]:
-            raise SettingsError(f"input bounds of {name} are empty: [{lo[i]:.6g}, {hi[i]:.6g}] about W0")
+    # input bounds on increments (paper eq. input constraints, MODEL_NOTES 4), about W0
+    W_dec = W0[st["w_index"]]
+    lo, hi = st["lo_abs"] - W_dec, st["hi_abs"] - W_dec
+    tq = st["torque_rows"]
+    if tq.size:
+        wheel = st["torque_wheels"]
+        Q0 = W_dec[tq]
+        if settings.friction_circle:
+            circle = caps[2] if caps is not None else friction_circle_torque(p, op0.tires.F_z, op0.tires.F_y)
+            lo[tq] = np.maximum(lo[tq], -circle[wheel] - Q0)
+            hi[tq] = np.minimum(hi[tq], circle[wheel] - Q0)
+        if caps is not None:
+            lo[tq] = np.maximum(lo[tq], -caps[1][wheel] - Q0)
+            hi[tq] = np.minimum(hi[tq], caps[0][wheel] - Q0)
+    if np.any(lo > hi):
+        i = int(np.argmax(lo > hi))
+        raise SettingsError(f"input bounds of {decisions[i]} are empty: [{lo[i]:.6g}, {hi[i]:.6g}] about W0")
     kappa = np.full(N, float(kappa)) if np.ndim(kappa) == 0 else np.broadcast_to(np.asarray(kappa, float), (N,)).copy()
     return MPCProblem(
         states=states, decisions=decisions, constraint_names=st["names"], N=N, dt=settings.dt,

@@ -15,10 +15,10 @@ from ..params import VehicleParams
 from ..plant import plant_states
 from ..tires import make_tire
 from . import general_ev, vhs
-from .common import ACTUATOR_CONFIGS, VARIANTS, LinearModel, OperatingPoint, actuator_matrix
+from .common import ACTUATOR_CONFIGS, VARIANTS, LinearModel, ModelStructure, OperatingPoint, actuator_matrix
 
-__all__ = ["linear_model", "operating_point", "straight_operating_point", "model_state",
-           "LinearModel", "OperatingPoint", "VARIANTS", "ACTUATOR_CONFIGS", "actuator_matrix",
+__all__ = ["linear_model", "operating_point", "straight_operating_point", "model_state", "model_structure",
+           "LinearModel", "ModelStructure", "OperatingPoint", "VARIANTS", "ACTUATOR_CONFIGS", "actuator_matrix",
            "general_ev", "vhs"]
 
 
@@ -102,6 +102,18 @@ def linear_model(p: VehicleParams, op: OperatingPoint, actuators=None, variant: 
             raise ValueError("the path-tracking form exists for the VHS model only")
         return general_ev.linear_model(p, op, actuators or "torque_vectoring", variant)
     return vhs.linear_model(p, op, actuators or "front_steer", variant, path)
+
+
+def model_structure(p: VehicleParams, speed: float, variant: str = "corrected", path: bool = False) -> ModelStructure:
+    """The tire-free parts of the vehicle's linear model at ``speed`` [m/s] (cached; see
+    :class:`~vehicle.models.common.ModelStructure`): what :func:`linear_model` assembles the tires into."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+    if p.model == "general_ev":
+        if path:
+            raise ValueError("the path-tracking form exists for the VHS model only")
+        return general_ev.structure(p, float(speed), variant)
+    return vhs.structure(p, float(speed), variant, path)
 
 
 def model_state(p: VehicleParams, plant_x: np.ndarray, model: LinearModel, y_ref: float = 0.0,

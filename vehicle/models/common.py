@@ -188,6 +188,75 @@ def slip_force_map(p, op: OperatingPoint, B1: np.ndarray, D1: np.ndarray, col_r:
         D1[row] = t.F_x[i] - t.c_sigma[i] * (ds_dw * op.omega[i] + ds_dr * r0)
 
 
+@dataclass(frozen=True, eq=False)
+class ModelStructure:
+    """What a linear model takes from the vehicle, the speed and the variant alone (read-only arrays).
+
+    The model at an operating point is then (:func:`assemble`)
+
+        to_body = BL L_w(delta0) + T_fixed,   f = B1 x + B2 W + D1 (the linearized tires),
+        A = A_struct + to_body B1,   E = to_body B2 + E_direct,   D = to_body D1,
+
+    with the lateral tire rows of B1, B2, D1 from :func:`lateral_force_map` and the
+    longitudinal ones from :func:`slip_force_map` (``slip_law``) or f_x = Q/R_w.  The
+    compiled stage kernel of :mod:`realtime.kernel` reads the same structure.
+
+    Attributes
+    ----------
+    kind : str
+        ``"general_ev"``, ``"vhs"`` or ``"vhs_path"``.
+    states : tuple of str
+    A_struct : ndarray (n, n)
+        Tire-free dynamics.
+    BL : ndarray (n, 8)
+        B_F L_c padded to n rows: stacked corner forces (in the body frame) to state derivatives.
+    T_fixed, E_direct : ndarray (n, 8)
+        Tire-frame forces and actuation entering without the steer rotation (EV wheel spin rows).
+    C_phi, C_kappa : ndarray (n)
+    col_v, col_r, col_omega : int
+        State columns of v_y, r and the first wheel speed (-1: none).
+    slip_law : bool
+        Longitudinal forces from the slip-ratio linearization (else f_x = Q/R_w).
+    """
+
+    kind: str
+    states: tuple
+    A_struct: np.ndarray
+    BL: np.ndarray
+    T_fixed: np.ndarray
+    E_direct: np.ndarray
+    C_phi: np.ndarray
+    C_kappa: np.ndarray
+    col_v: int
+    col_r: int
+    col_omega: int
+    slip_law: bool
+
+    def __post_init__(self):
+        for name in ("A_struct", "BL", "T_fixed", "E_direct", "C_phi", "C_kappa"):
+            a = np.ascontiguousarray(getattr(self, name), dtype=float)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+
+def assemble(p, struct: ModelStructure, op: OperatingPoint, actuators, variant: str) -> LinearModel:
+    """The continuous-time linear model of ``struct`` at the operating point ``op`` (see :class:`ModelStructure`)."""
+    n = len(struct.states)
+    B1, B2, D1 = lateral_force_map(p, op, col_v=struct.col_v, col_r=struct.col_r, n=n)
+    if struct.slip_law:
+        slip_force_map(p, op, B1, D1, col_r=struct.col_r, col_omega=struct.col_omega)
+    else:
+        torque_as_force(p, B2)
+    to_body = rotate_corner_columns(struct.BL, op.steer()) + struct.T_fixed
+    E = to_body @ B2 + struct.E_direct
+    T_w = actuator_matrix(actuators)
+    return LinearModel(
+        kind=struct.kind, variant=variant, states=struct.states, inputs=ACTUATORS,
+        A=struct.A_struct + to_body @ B1, E=E, B=E @ T_w, D=to_body @ D1, C_phi=struct.C_phi,
+        C_kappa=struct.C_kappa, T_w=T_w, speed=op.speed,
+    )
+
+
 def body_force_input(p, op: OperatingPoint, B_F: np.ndarray) -> np.ndarray:
     """B_F L_c L_w (n_body x 8): stacked tire forces to body-state derivatives."""
     return rotate_corner_columns(B_F @ corner_to_cog_matrix(p), op.steer())

@@ -22,8 +22,7 @@ import numpy as np
 
 from ..geometry import ACTUATORS, WHEELS, corner_to_cog_matrix
 from ..params import GRAVITY, VehicleParams
-from .common import (LinearModel, OperatingPoint, actuator_matrix, rotate_corner_columns,
-                     lateral_force_map, slip_force_map, torque_as_force)
+from .common import LinearModel, ModelStructure, OperatingPoint, assemble
 
 STATES = ("v_y", "r", "phi", "phi_dot") + tuple(f"omega_{w}" for w in WHEELS)
 INPUTS = ACTUATORS
@@ -51,13 +50,27 @@ def body_matrices(p: VehicleParams, u: float, variant: str = "corrected"):
 
 
 @lru_cache(maxsize=256)
-def _body(p: VehicleParams, u: float, variant: str):
-    """(A_F, B_F L_c) read-only, per vehicle, speed and variant."""
+def structure(p: VehicleParams, u: float, variant: str = "corrected") -> ModelStructure:
+    """The model's tire-free parts at speed u [m/s] (cached per vehicle, speed and variant).
+
+    Corrected: each wheel spins by I_w omega_dot = Q + dQ - R_w f_x (rows 4..7,
+    unrotated), with f_x from the slip-ratio law; paper: f_x = Q/R_w and no spin rows.
+    """
+    n = len(STATES)
     A_F, B_F = body_matrices(p, u, variant)
-    BL = B_F @ corner_to_cog_matrix(p)
-    for a in (A_F, BL):
-        a.setflags(write=False)
-    return A_F, BL
+    A = np.zeros((n, n))
+    A[:4, :4] = A_F
+    BL = np.zeros((n, 8))
+    BL[:4] = B_F @ corner_to_cog_matrix(p)
+    T_fixed, E_direct = np.zeros((n, 8)), np.zeros((n, 8))
+    corrected = variant == "corrected"
+    if corrected:
+        for i in range(4):
+            T_fixed[4 + i, 2 * i] = -p.R_w / p.I_w
+            E_direct[4 + i, 2 * i] = 1.0 / p.I_w
+    return ModelStructure(kind="general_ev", states=STATES, A_struct=A, BL=BL, T_fixed=T_fixed, E_direct=E_direct,
+                          C_phi=np.zeros(n), C_kappa=np.zeros(n), col_v=0, col_r=1,
+                          col_omega=4 if corrected else -1, slip_law=corrected)
 
 
 def linear_model(p: VehicleParams, op: OperatingPoint, actuators="torque_vectoring", variant: str = "corrected") -> LinearModel:
@@ -72,29 +85,7 @@ def linear_model(p: VehicleParams, op: OperatingPoint, actuators="torque_vectori
     actuators : str or tuple
         T_w configuration name (``torque_vectoring``, ``front_steer``, ``all``) or actuator names.
     variant : str
-        ``"corrected"`` or ``"paper"``.
+        ``"corrected"`` or ``"paper"`` (printed wheel law: I_w w_dot = Q + dQ - R_w f_x
+        with f_x = (Q + dQ)/R_w, so omega_dot = 0).
     """
-    n = len(STATES)
-    A_F, BL = _body(p, op.speed, variant)
-    B1, B2, D1 = lateral_force_map(p, op, col_v=0, col_r=1, n=n)
-    to_body = np.zeros((n, 8))
-    to_body[:4] = rotate_corner_columns(BL, op.steer())
-    A_struct = np.zeros((n, n))
-    A_struct[:4, :4] = A_F
-    E_direct = np.zeros((n, 8))
-    if variant == "corrected":
-        slip_force_map(p, op, B1, D1, col_r=1, col_omega=4)
-        for i in range(4):
-            to_body[4 + i, 2 * i] = -p.R_w / p.I_w
-            E_direct[4 + i, 2 * i] = 1.0 / p.I_w
-    else:
-        torque_as_force(p, B2)
-        # printed wheel law: I_w w_dot = Q + dQ - R_w f_x with f_x = (Q + dQ)/R_w -> 0
-    A = A_struct + to_body @ B1
-    E = to_body @ B2 + E_direct
-    T_w = actuator_matrix(actuators)
-    return LinearModel(
-        kind="general_ev", variant=variant, states=STATES, inputs=INPUTS,
-        A=A, E=E, B=E @ T_w, D=to_body @ D1, C_phi=np.zeros(n), C_kappa=np.zeros(n),
-        T_w=T_w, speed=op.speed,
-    )
+    return assemble(p, structure(p, op.speed, variant), op, actuators, variant)

@@ -26,8 +26,7 @@ import numpy as np
 
 from ..geometry import ACTUATORS, corner_to_cog_matrix
 from ..params import GRAVITY, VehicleParams
-from .common import (LinearModel, OperatingPoint, actuator_matrix, lateral_force_map, rotate_corner_columns,
-                     torque_as_force)
+from .common import LinearModel, ModelStructure, OperatingPoint, assemble
 
 STATES = ("y", "v_y", "r", "phi", "phi_dot")
 PATH_STATES = ("e_y", "e_psi", "v_y", "r", "phi", "phi_dot")
@@ -71,8 +70,8 @@ def body_matrices(p: VehicleParams, u: float, variant: str = "corrected"):
 
 
 @lru_cache(maxsize=256)
-def _body_form(p: VehicleParams, u: float, variant: str, path: bool):
-    """(A_F, B_F, C_phi, C_kappa, states, col_v, col_r, B_F L_c) of the 5-state or path form (read-only)."""
+def structure(p: VehicleParams, u: float, variant: str = "corrected", path: bool = False) -> ModelStructure:
+    """The 5-state or path form's tire-free parts at speed u [m/s] (cached); f_x = Q/R_w."""
     A_F, B_F, C_phi = body_matrices(p, u, variant)
     if path:
         # insert e_psi after e_y: e_y_dot = v_y + u e_psi, e_psi_dot = r - u kappa
@@ -93,10 +92,10 @@ def _body_form(p: VehicleParams, u: float, variant: str, path: bool):
     else:
         C_kappa = np.zeros(5)
         states, col_v, col_r = STATES, 1, 2
-    BL = B_F @ corner_to_cog_matrix(p)
-    for a in (A_F, B_F, C_phi, C_kappa, BL):
-        a.setflags(write=False)
-    return A_F, B_F, C_phi, C_kappa, states, col_v, col_r, BL
+    n = len(states)
+    return ModelStructure(kind="vhs_path" if path else "vhs", states=states, A_struct=A_F,
+                          BL=B_F @ corner_to_cog_matrix(p), T_fixed=np.zeros((n, 8)), E_direct=np.zeros((n, 8)),
+                          C_phi=C_phi, C_kappa=C_kappa, col_v=col_v, col_r=col_r, col_omega=-1, slip_law=False)
 
 
 def linear_model(p: VehicleParams, op: OperatingPoint, actuators="front_steer", variant: str = "corrected",
@@ -116,16 +115,4 @@ def linear_model(p: VehicleParams, op: OperatingPoint, actuators="front_steer", 
     path : bool
         Return the 6-state path-tracking form (e_y, e_psi, ...).
     """
-    u = op.speed
-    A_F, B_F, C_phi, C_kappa, states, col_v, col_r, BL = _body_form(p, u, variant, path)
-    n = len(states)
-    B1, B2, D1 = lateral_force_map(p, op, col_v=col_v, col_r=col_r, n=n)
-    torque_as_force(p, B2)
-    to_body = rotate_corner_columns(BL, op.steer())
-    E = to_body @ B2
-    T_w = actuator_matrix(actuators)
-    return LinearModel(
-        kind="vhs_path" if path else "vhs", variant=variant, states=states, inputs=INPUTS,
-        A=A_F + to_body @ B1, E=E, B=E @ T_w, D=to_body @ D1, C_phi=C_phi, C_kappa=C_kappa,
-        T_w=T_w, speed=u,
-    )
+    return assemble(p, structure(p, op.speed, variant, path), op, actuators, variant)
