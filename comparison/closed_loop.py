@@ -257,6 +257,7 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                     "margin_rear_slip": p.alpha_max - abs(ra), "margin_yaw_rate": r_max - abs(state["r"]),
                     "margin_RI": p.RI_max - abs(ri), "solve_time": out.solve_time, "step_time": out.step_time,
                     "iterations": out.iterations, "status": out.status, "flags": ",".join(out.flags),
+                    "phase": getattr(out, "phase", ""),
                     "cost": out.cost})
         rows.append(row)
         x = plant.step(x, W, sc.dt)

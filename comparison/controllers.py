@@ -33,6 +33,9 @@ class ControlStep:
     cost: float = np.nan
     flags: tuple = ()
     message: str = ""
+    #: how the realtime QP was solved (``unconstrained``, ``dual``, ``active-set``, ``hard``, ``soft``,
+    #: ``rescue``, ``fallback``; see realtime.backends.OSQPBackend); empty for the reference controllers
+    phase: str = ""
 
 
 class RealtimeController:
@@ -47,7 +50,8 @@ class RealtimeController:
     def step(self, x, W0, x_ref, **ref) -> ControlStep:
         r = self.mpc.step(x, W0, x_ref, **ref)
         return ControlStep(command=r.command, status=r.status, solve_time=r.solve_time, step_time=r.step_time,
-                           iterations=r.iterations, problem=r.problem, u_plan=r.plan_u, cost=r.cost, flags=r.flags)
+                           iterations=r.iterations, problem=r.problem, u_plan=r.plan_u, cost=r.cost, flags=r.flags,
+                           phase=r.solution.phase if r.solution is not None else "fallback")
 
 
 class CFTOCController:

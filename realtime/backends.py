@@ -76,13 +76,18 @@ class OSQPBackend:
     The order of attempts in one solve, each returning as soon as it succeeds:
 
     1. the unconstrained optimum, when it meets every row (``unconstrained``);
-    2. the previous optimum's active set, shifted, verified by KKT (``active-set``);
-    3. while a stretch of plans needs slack and OSQP stalled on it: the rescue (``rescue``);
-    4. OSQP on the slack-free QP, certified against the exact penalty (``hard``);
-    5. OSQP on the full exact-penalty QP (``soft``), then the rescue if OSQP stalls.
+    2. the compiled dual active-set method (Goldfarb-Idnani, ``realtime/kernel.c``) on the
+       slack-free QP, certified against the exact penalty, else on the full
+       exact-penalty QP (``dual``);
+    3. the previous optimum's active set, shifted, verified by KKT (``active-set``);
+    4. while a stretch of plans needs slack and OSQP stalled on it: the rescue (``rescue``);
+    5. OSQP on the slack-free QP, certified against the exact penalty (``hard``);
+    6. OSQP on the full exact-penalty QP (``soft``), then the rescue if OSQP stalls.
 
-    Steps 1-2 are exact (to rounding) and leave OSQP untouched; most control
-    steps end there.  For step 4, the QP without slacks (state constraints hard, a
+    Steps 1-3 are exact (to rounding; step 2's point is returned only after the
+    full QP's KKT conditions were checked) and leave OSQP untouched; most control
+    steps end there.  OSQP takes over when the compiled kernel is missing or the
+    dual method stops short (iteration budget, degeneracy, a failed check).  For step 4, the QP without slacks (state constraints hard, a
     third of the variables and half the dense rows, so a cheaper refactorization
     and fewer ADMM iterations).  Its point is the optimum of the full
     exact-penalty QP, with zero slack, when it is optimal and every state
@@ -111,6 +116,19 @@ class OSQPBackend:
         OSQP is neither updated nor run on that step (``phase ==
         "unconstrained"``).  On the Dallara lane change most steps end with no
         constraint active.
+    dual_active_set : bool
+        Next, the dual active-set method in C (:func:`realtime.kernel.dual_qp`).
+        It starts from the unconstrained optimum, adds the most violated row
+        each iteration and drops rows whose multipliers would change sign, so
+        its iterates stay dual feasible and the first feasible one is the
+        optimum.  On the lane change's reference jumps it takes 10 iterations
+        (0.2-0.3 ms) where OSQP took 75-125 (2-3 ms); in the EV's slack stretch
+        the full QP takes 1-4 iterations where OSQP stalled and qpOASES
+        needed 16 ms.  Without slack curvature (``slack_quadratic = 0``) the
+        full QP is not strictly convex and only the slack-free attempt is made.
+    dual_max_iter : int
+        Iteration budget of each dual attempt (at most ``max_iter``; one
+        iteration adds or drops one row, about 10-40 us).
     active_set_guess : bool
         Next, try the previous optimum's active set shifted one stage, then
         unshifted (:mod:`realtime.activeset`): one equality-constrained solve
@@ -153,7 +171,8 @@ class OSQPBackend:
 
     def __init__(self, eps_abs: float = 1e-7, eps_rel: float = 1e-7, max_iter: int = 10000,
                  time_limit: float | None = None, polish: bool = True, hard_first: bool = True,
-                 unconstrained_first: bool = True, active_set_guess: bool = True, active_set_updates: int = 8,
+                 unconstrained_first: bool = True, dual_active_set: bool = True, dual_max_iter: int = 200,
+                 active_set_guess: bool = True, active_set_updates: int = 8,
                  hard_max_iter: int = 400, scaling: int = 2, rescue: str | None = "qpoases",
                  rescue_after: int = 1000):
         self.settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, max_iter=int(max_iter), polishing=polish,
@@ -164,9 +183,13 @@ class OSQPBackend:
                              time_limit=float(time_limit) if time_limit else 1e10)
         self.hard_first = hard_first
         self.unconstrained_first = unconstrained_first
+        self.dual_active_set = dual_active_set
+        self.dual_max_iter = int(dual_max_iter)
+        #: (return code, iterations) of the last dual attempts, slack-free and full (None: not tried)
+        self.last_dual = None
         self.active_set_guess = active_set_guess
         self.active_set_updates = int(active_set_updates)
-        self._ws = None                # (structure, working set) of the last optimal point
+        self._ws = None                # (structure, qp, z) of the last optimal point: its working set, on demand
         self.hard_max_iter = int(hard_max_iter)
         self._solver = self._structure = None
         self._hard = self._hard_structure = None
@@ -219,7 +242,7 @@ class OSQPBackend:
         sol = self._solve(qp, warm_x, warm_y)
         self._ws = None
         if self.active_set_guess and sol.status == "optimal" and sol.z is not None and sol.phase != "unconstrained":
-            self._ws = (qp.structure, activeset.working_set(qp, sol.z))
+            self._ws = (qp.structure, qp, sol.z)      # read off only when the next step needs it
         return sol
 
     def _solve(self, qp: CondensedQP, warm_x, warm_y) -> QPSolution:
@@ -230,29 +253,36 @@ class OSQPBackend:
             sol = activeset.solve_unconstrained(qp)
             if sol is not None:
                 return sol
+        if self.dual_active_set:
+            t_dual = time.perf_counter()
+            sol = self._solve_dual(qp)
+            if sol is not None:
+                return sol
+            spent_time += time.perf_counter() - t_dual    # the time budget is per step
         if self.active_set_guess and self._ws is not None and self._ws[0] is st:
             # shifted one stage (the plan moves on), else as it was (a violation the next state
             # cannot avoid stays on the first stage)
-            sol = activeset.solve_working_set(qp, activeset.shift(self._ws[1], st.N, st.m, st.c), self.CERT_MARGIN,
+            ws = activeset.working_set(self._ws[1], self._ws[2])
+            sol = activeset.solve_working_set(qp, activeset.shift(ws, st.N, st.m, st.c), self.CERT_MARGIN,
                                               max_updates=self.active_set_updates)
             if sol is None:
-                sol = activeset.solve_working_set(qp, self._ws[1], self.CERT_MARGIN)
+                sol = activeset.solve_working_set(qp, ws, self.CERT_MARGIN)
             if sol is not None:
                 self._needs_slack = bool(sol.slack.max(initial=0.0) > self.SLACK_USED)
                 if not self._needs_slack:
                     self._rescue_first = False
                 return sol
-        if self._rescue_first and self._may_rescue(0.0):
+        if self._rescue_first and self._may_rescue(spent_time):
             sol = self._solve_rescue(qp, warm_x)
             if sol.status == "optimal":
                 return sol
-            spent_iter, spent_time = sol.iterations, sol.solve_time
+            spent_iter, spent_time = spent_iter + sol.iterations, spent_time + sol.solve_time
             self._rescue_first = False
         if self.hard_first and st.c > 0 and not self._needs_slack:
             sol = self._solve_hard(qp, warm_x, warm_y)
             if sol.phase == "hard":
                 return sol
-            spent_iter, spent_time = sol.iterations, sol.solve_time
+            spent_iter, spent_time = spent_iter + sol.iterations, spent_time + sol.solve_time
             if warm_x is None and sol.status == "optimal" and sol.z is not None:
                 warm_x = sol.z        # optimal but priced above rho: a good start for the full QP
         limit = self.settings["time_limit"]
@@ -270,6 +300,42 @@ class OSQPBackend:
         if sol.status in ("optimal", "inaccurate"):
             self._needs_slack = bool(sol.slack.max(initial=0.0) > self.SLACK_USED)
         return sol
+
+    def _solve_dual(self, qp: CondensedQP) -> QPSolution | None:
+        """The compiled dual active-set method: the slack-free QP (unless plans need slack), then
+        the full one when that is infeasible or a violation would pay; None when neither is optimal."""
+        from . import kernel
+        self.last_dual = None
+        if not (kernel.enabled and kernel.available()):
+            return None
+        t0 = time.perf_counter()
+        L, info = activeset.hessian_factor(qp)
+        if info != 0:
+            return None
+        tried = []
+        for soft in ((True,) if self._needs_slack else (False, True)):
+            budget = min(self.dual_max_iter, int(self.settings["max_iter"]))
+            limit = self.settings["time_limit"]
+            left = None if limit >= 1e9 else max(limit - (time.perf_counter() - t0), 1e-9)
+            rc, z, y, out = kernel.dual_qp(qp, L, soft, max_iter=budget, margin=self.CERT_MARGIN, time_limit=left)
+            tried.append((rc, int(out[0])))
+            if rc == 0:
+                break
+            if soft or rc not in (1, 5):       # only "infeasible" and "priced above rho" call for slack
+                self.last_dual = tuple(tried)
+                return None
+        self.last_dual = tuple(tried)
+        if rc != 0:
+            return None
+        u, s = unpack(qp, z)
+        self._needs_slack = bool(s.max(initial=0.0) > self.SLACK_USED)
+        if not self._needs_slack:
+            self._rescue_first = False
+        iters = sum(it for _, it in tried)
+        return QPSolution(u=u, slack=s, status="optimal",
+                          raw_status=f"dual active set ({'full QP' if soft else 'slack-free QP'}), KKT checked",
+                          iterations=iters, solve_time=time.perf_counter() - t0, objective=qp.objective(z), z=z,
+                          y=y, phase="dual")
 
     def _may_rescue(self, spent_time: float) -> bool:
         """The rescue spends what is left of the budget: only with iterations beyond

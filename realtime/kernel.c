@@ -14,9 +14,11 @@
  *
  * All matrices are row major.  Returns 0, or -1 when out of memory.
  */
+#define _POSIX_C_SOURCE 199309L
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #define AT(M, cols, i, j) ((M)[(size_t)(i) * (size_t)(cols) + (size_t)(j)])
 
@@ -415,4 +417,342 @@ int latstab_stage(const int *iopt, const double *dp, const double *x0,
     for (size_t i = 0; i < total; ++i)
         if (!isfinite(out[i])) return -2;
     return 0;
+}
+
+/* ------------------------------------------------------------------------------------------
+ * Dual active-set QP solver (Goldfarb and Idnani 1983, in the product form of the numerically
+ * stable implementations: J = L^{-T} Q, active normals L^{-1} N = Q [R; 0]):
+ *
+ *     min 1/2 x'Gx + a'x   s.t.   C_i x >= b_i   (i < m; C row major, m x n)
+ *
+ * Strictly convex G = L L'.  It starts from the minimizer subject to an initial active set
+ * (none, or the caller's, with J, R and multipliers u describing it) and adds the most
+ * violated constraint each iteration, dropping one whose multiplier would turn negative;
+ * every iterate is dual feasible, so the first primal-feasible one is the optimum.
+ * J is column major (column j contiguous), R column major upper triangular.
+ * Returns 0 optimal, 1 infeasible, 2 iteration limit, 3 numerically degenerate, 7 past the
+ * deadline (seconds of CLOCK_MONOTONIC; <= 0: none), -1 memory.
+ * ------------------------------------------------------------------------------------------ */
+static void givens_cols(int n, double *a, double *b, double cc, double ss) {
+    /* (a, b) <- (cc a + ss b, xny (a + new a) - b): the rotation of the reference implementation */
+    double xny = ss / (1.0 + cc);
+    for (int k = 0; k < n; ++k) {
+        double t1 = a[k], t2 = b[k];
+        a[k] = t1 * cc + t2 * ss;
+        b[k] = xny * (t1 + a[k]) - t2;
+    }
+}
+
+static int gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+    for (int j = n - 1; j >= *iq + 1; --j) {
+        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss);
+        if (h == 0.0) continue;
+        d[j] = 0.0;
+        ss /= h; cc /= h;
+        if (cc < 0) { cc = -cc; ss = -ss; d[j - 1] = -h; } else d[j - 1] = h;
+        givens_cols(n, J + (size_t)(j - 1) * n, J + (size_t)j * n, cc, ss);
+    }
+    int q = *iq;
+    for (int i = 0; i <= q; ++i) R[(size_t)q * n + i] = d[i];
+    *iq = q + 1;
+    double dq = fabs(d[q]);
+    if (dq <= 1e-14 * *R_norm) return 0;          /* the new normal depends on the active ones */
+    if (dq > *R_norm) *R_norm = dq;
+    return 1;
+}
+
+static void gi_drop(int n, double *J, double *R, int *act, double *u, int *iq, int pos) {
+    int q = *iq;
+    for (int i = pos; i < q - 1; ++i) {
+        act[i] = act[i + 1];
+        u[i] = u[i + 1];
+        memcpy(R + (size_t)i * n, R + (size_t)(i + 1) * n, sizeof(double) * n);
+    }
+    act[q - 1] = act[q];          /* the constraint being added, if any, moves down with it */
+    u[q - 1] = u[q];
+    act[q] = -1;
+    u[q] = 0.0;
+    for (int j = 0; j < q; ++j) R[(size_t)(q - 1) * n + j] = 0.0;
+    q -= 1;
+    *iq = q;
+    for (int j = pos; j < q; ++j) {
+        double cc = R[(size_t)j * n + j], ss = R[(size_t)j * n + j + 1], h = hypot(cc, ss);
+        if (h == 0.0) continue;
+        cc /= h; ss /= h;
+        R[(size_t)j * n + j + 1] = 0.0;
+        if (cc < 0) { R[(size_t)j * n + j] = -h; cc = -cc; ss = -ss; } else R[(size_t)j * n + j] = h;
+        double xny = ss / (1.0 + cc);
+        for (int k = j + 1; k < q; ++k) {
+            double t1 = R[(size_t)k * n + j], t2 = R[(size_t)k * n + j + 1];
+            R[(size_t)k * n + j] = t1 * cc + t2 * ss;
+            R[(size_t)k * n + j + 1] = xny * (t1 + R[(size_t)k * n + j]) - t2;
+        }
+        givens_cols(n, J + (size_t)j * n, J + (size_t)(j + 1) * n, cc, ss);
+    }
+}
+
+static double now_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static int gi_solve(int n, int m, const double *C, const double *b, const double *tol, double *J, double *R,
+                    int *act, double *u, int *iq_io, double *x, int max_iter, int *iters, double deadline) {
+    int iq = *iq_io, status = 2, it = 0;
+    double *d = malloc(sizeof(double) * (3 * (size_t)n + m + 1));
+    char *on = calloc((size_t)m, 1);
+    if (!d || !on) { free(d); free(on); return -1; }
+    double *z = d + n, *r = z + n, *s = r + n + 1;
+    double R_norm = 1.0;
+    for (int k = 0; k < iq; ++k) {
+        on[act[k]] = 1;
+        if (fabs(R[(size_t)k * n + k]) > R_norm) R_norm = fabs(R[(size_t)k * n + k]);
+    }
+    for (it = 0; it < max_iter; ++it) {
+        if (deadline > 0 && now_s() > deadline) { status = 7; break; }
+        /* step 1: the most violated constraint, relative to its tolerance */
+        int ip = -1;
+        double worst = 1.0;
+        for (int i = 0; i < m; ++i) {
+            if (on[i]) continue;
+            const double *ci = C + (size_t)i * n;
+            double si = -b[i];
+            for (int k = 0; k < n; ++k) si += ci[k] * x[k];
+            s[i] = si;
+            if (-si / tol[i] > worst) { worst = -si / tol[i]; ip = i; }
+        }
+        if (ip < 0) { status = 0; break; }
+        const double *np_ = C + (size_t)ip * n;
+        act[iq] = ip;
+        u[iq] = 0.0;
+        double sp = s[ip];
+        for (;;) {
+            /* step 2: primal direction z = J2 J2' n+, dual direction r = R^{-1} J1' n+ */
+            double dd = 0.0, dd2 = 0.0;
+            for (int j = 0; j < n; ++j) {
+                const double *Jj = J + (size_t)j * n;
+                double acc = 0.0;
+                for (int k = 0; k < n; ++k) acc += Jj[k] * np_[k];
+                d[j] = acc;
+                dd += acc * acc;
+                if (j >= iq) dd2 += acc * acc;
+            }
+            memset(z, 0, sizeof(double) * n);
+            for (int j = iq; j < n; ++j) {
+                const double *Jj = J + (size_t)j * n;
+                double dj = d[j];
+                for (int k = 0; k < n; ++k) z[k] += Jj[k] * dj;
+            }
+            for (int i = iq - 1; i >= 0; --i) {
+                double acc = d[i];
+                for (int j = i + 1; j < iq; ++j) acc -= R[(size_t)j * n + i] * r[j];
+                r[i] = acc / R[(size_t)i * n + i];
+            }
+            double t1 = INFINITY, t2 = INFINITY;
+            int pos = -1;
+            for (int k = 0; k < iq; ++k)
+                if (r[k] > 0.0 && u[k] / r[k] < t1) { t1 = u[k] / r[k]; pos = k; }
+            if (dd2 > 1e-24 * dd) {
+                double zn = 0.0;
+                for (int k = 0; k < n; ++k) zn += z[k] * np_[k];
+                if (zn > 0.0) t2 = -sp / zn;
+            }
+            double t = t1 < t2 ? t1 : t2;
+            if (!isfinite(t)) { status = 1; goto done; }      /* no step restores the constraint */
+            if (!isfinite(t2)) {                               /* dual step only */
+                for (int k = 0; k < iq; ++k) u[k] -= t * r[k];
+                u[iq] += t;
+                on[act[pos]] = 0;
+                gi_drop(n, J, R, act, u, &iq, pos);
+                continue;
+            }
+            for (int k = 0; k < n; ++k) x[k] += t * z[k];
+            for (int k = 0; k < iq; ++k) u[k] -= t * r[k];
+            u[iq] += t;
+            if (t2 <= t1) {                                    /* full step: ip joins */
+                if (!gi_add(n, J, R, d, &iq, &R_norm)) { status = 3; goto done; }
+                on[ip] = 1;
+                break;
+            }
+            on[act[pos]] = 0;                                  /* partial step: a blocking one leaves */
+            gi_drop(n, J, R, act, u, &iq, pos);
+            sp = -b[ip];
+            for (int k = 0; k < n; ++k) sp += np_[k] * x[k];
+        }
+    }
+done:
+    *iters = it;
+    *iq_io = iq;
+    free(d);
+    free(on);
+    return status;
+}
+
+/* ------------------------------------------------------------------------------------------
+ * The condensed MPC QP of realtime/qp.py by the dual active-set method.
+ *
+ * hard (soft = 0): decisions v, the state rows as constraints (no slack).  Its optimum is the
+ *   exact-penalty QP's with zero slack when every state-row multiplier is below that row's
+ *   price rho (checked with the margin; else 5).
+ * soft (soft = 1): decisions [v, s], the full exact-penalty QP.  It starts with every s >= 0
+ *   active (multipliers rho, J and R known in closed form), so the slack-free minimizer is the
+ *   first iterate; needs Hss > 0 (else 4).
+ * In:  L (nu x nu, lower triangle, row major: Hvv = L L'), Hvv, g (nu + nc), Hss (nc), Tv (nu x nu),
+ *      HSu (nc x nu), lo, hi (nu + 3 nc: the OSQP rows [inputs, upper, lower, s >= 0]).
+ * Out: z (nu + nc), y (nu + 3 nc, OSQP's signs: P z + q + A'y = 0), info: iterations, stationarity
+ *      residual / scale, worst row violation / tolerance, active rows.
+ * time_limit: seconds (<= 0: none).  Returns gi_solve's codes, 4, 5, or 6 when the KKT check of
+ * the full QP fails.
+ * ------------------------------------------------------------------------------------------ */
+int latstab_mpc_dual(int nu, int nc, int soft, int max_iter, double margin, double rtol, double time_limit,
+                     const double *L, const double *Hvv, const double *g, const double *Hss,
+                     const double *Tv, const double *HSu, const double *lo, const double *hi,
+                     double *z, double *y, double *info) {
+    double deadline = time_limit > 0 ? now_s() + time_limit : 0.0;
+    int n = soft ? nu + nc : nu;
+    int mmax = 2 * nu + 3 * nc;
+    const double *rho = g + nu, *h_hi = hi + nu, *h_lo = lo + nu + nc;
+    if (soft)
+        for (int j = 0; j < nc; ++j)
+            if (!(Hss[j] > 0.0)) return 4;
+    size_t nn = (size_t)n * n;
+    double *C = calloc((size_t)mmax * n + mmax * 3 + 2 * nn + 2 * (size_t)n + (size_t)nu * nu, sizeof(double));
+    int *kind = malloc(sizeof(int) * (3 * (size_t)mmax + n + 1));
+    if (!C || !kind) { free(C); free(kind); return -1; }
+    double *b = C + (size_t)mmax * n, *tol = b + mmax, *u = tol + mmax, *J = u + mmax, *R = J + nn;
+    double *x = R + nn, *w = x + n, *Li = w + n;
+    int *row = kind + mmax, *act = row + mmax;    /* kind: 0 input low, 1 input up, 2 state low, 3 state up, 4 s >= 0 */
+    int m = 0;
+    for (int i = 0; i < nu; ++i) {
+        double scale = fmax(1.0, fmax(fabs(isfinite(lo[i]) ? lo[i] : 0.0), fabs(isfinite(hi[i]) ? hi[i] : 0.0)));
+        for (int side = 0; side < 2; ++side) {
+            double bound = side ? hi[i] : lo[i];
+            if (!isfinite(bound)) continue;
+            double sg = side ? -1.0 : 1.0;
+            for (int k = 0; k < nu; ++k) C[(size_t)m * n + k] = sg * Tv[(size_t)i * nu + k];
+            b[m] = sg * bound; tol[m] = rtol * scale; kind[m] = side; row[m] = i; ++m;
+        }
+    }
+    for (int j = 0; j < nc; ++j) {
+        double band = fmax(fabs(h_hi[j] - h_lo[j]), 1e-12);
+        if (!isfinite(band)) band = fmax(fabs(isfinite(h_hi[j]) ? h_hi[j] : 0.0), fabs(isfinite(h_lo[j]) ? h_lo[j] : 0.0));
+        band = fmax(band, 1e-12);
+        for (int side = 0; side < 2; ++side) {
+            double bound = side ? h_hi[j] : h_lo[j];
+            if (!isfinite(bound)) continue;
+            double sg = side ? -1.0 : 1.0;
+            for (int k = 0; k < nu; ++k) C[(size_t)m * n + k] = sg * HSu[(size_t)j * nu + k];
+            if (soft) C[(size_t)m * n + nu + j] = 1.0;
+            b[m] = sg * bound; tol[m] = rtol * band; kind[m] = 2 + side; row[m] = j; ++m;
+        }
+    }
+    int iq = 0;
+    if (soft)
+        for (int j = 0; j < nc; ++j) {
+            C[(size_t)m * n + nu + j] = 1.0;
+            b[m] = 0.0; tol[m] = rtol * fmax(fabs(h_hi[j] - h_lo[j]), 1e-12); kind[m] = 4; row[m] = j;
+            act[iq] = m; u[iq] = rho[j];
+            ++m; ++iq;
+        }
+    /* Li = L^{-1} (lower), by forward substitution column by column */
+    for (int c = 0; c < nu; ++c) {
+        for (int i = 0; i < nu; ++i) {
+            double acc = (i == c) ? 1.0 : 0.0;
+            if (i >= c) {
+                for (int k = c; k < i; ++k) acc -= L[(size_t)i * nu + k] * Li[(size_t)k * nu + c];
+                acc /= L[(size_t)i * nu + i];
+            } else acc = 0.0;
+            Li[(size_t)i * nu + c] = acc;
+        }
+    }
+    /* J = L^{-T} (permuted for soft: the slack columns first), R, and the first iterate */
+    int off = soft ? nc : 0;
+    for (int j = 0; j < nu; ++j) {
+        double *Jj = J + (size_t)(off + j) * n;
+        for (int k = 0; k <= j; ++k) Jj[k] = Li[(size_t)j * nu + k];
+    }
+    if (soft)
+        for (int j = 0; j < nc; ++j) {
+            J[(size_t)j * n + nu + j] = 1.0 / sqrt(Hss[j]);
+            R[(size_t)j * n + j] = 1.0 / sqrt(Hss[j]);
+        }
+    /* v = -Hvv^{-1} g_v = -L^{-T} L^{-1} g_v */
+    for (int i = 0; i < nu; ++i) {
+        double acc = 0.0;
+        for (int k = 0; k <= i; ++k) acc += Li[(size_t)i * nu + k] * g[k];
+        w[i] = acc;
+    }
+    for (int k = 0; k < nu; ++k) {
+        double acc = 0.0;
+        for (int i = k; i < nu; ++i) acc += Li[(size_t)i * nu + k] * w[i];
+        x[k] = -acc;
+    }
+    int iters = 0;
+    int status = gi_solve(n, m, C, b, tol, J, R, act, u, &iq, x, max_iter, &iters, deadline);
+    info[0] = iters;
+    info[3] = iq;
+    memset(z, 0, sizeof(double) * (nu + nc));
+    memcpy(z, x, sizeof(double) * n);
+    memset(y, 0, sizeof(double) * (nu + 3 * nc));
+    if (status == 0) {
+        double *yup = y + nu, *ylo = y + nu + nc, *ys = y + nu + 2 * nc;
+        for (int k = 0; k < iq; ++k) {
+            int i = act[k], r_ = row[i];
+            double uk = u[k];
+            switch (kind[i]) {
+                case 0: y[r_] -= uk; break;
+                case 1: y[r_] += uk; break;
+                case 2: ylo[r_] -= uk; break;
+                case 3: yup[r_] += uk; break;
+                default: ys[r_] -= uk; break;
+            }
+        }
+        if (!soft) {
+            for (int j = 0; j < nc; ++j) {
+                double price = fabs(yup[j]) + fabs(ylo[j]);
+                if (price > (1.0 - margin) * rho[j]) status = 5;
+                ys[j] = price - rho[j];
+            }
+        }
+    }
+    if (status == 0) {
+        /* the full QP's KKT conditions at (z, y): stationarity and every row */
+        const double *v = z, *s = z + nu, *yup = y + nu, *ylo = y + nu + nc, *ys = y + nu + 2 * nc;
+        double scale = 1.0, stat = 0.0, viol = 0.0;
+        for (int i = 0; i < nu + nc; ++i) scale = fmax(scale, fabs(g[i]));
+        for (int i = 0; i < nu; ++i) {
+            double hv = 0.0, acc;
+            for (int k = 0; k < nu; ++k) hv += Hvv[(size_t)i * nu + k] * v[k];
+            scale = fmax(scale, fabs(hv));
+            acc = hv + g[i];
+            for (int k = 0; k < nu; ++k) acc += Tv[(size_t)k * nu + i] * y[k];
+            for (int j = 0; j < nc; ++j) acc += HSu[(size_t)j * nu + i] * (yup[j] + ylo[j]);
+            stat = fmax(stat, fabs(acc));
+        }
+        for (int j = 0; j < nc; ++j)
+            stat = fmax(stat, fabs(Hss[j] * s[j] + rho[j] - yup[j] + ylo[j] + ys[j]));
+        for (int i = 0; i < nu; ++i) {
+            double tv = 0.0;
+            for (int k = 0; k < nu; ++k) tv += Tv[(size_t)i * nu + k] * v[k];
+            double scl = rtol * fmax(1.0, fmax(fabs(isfinite(lo[i]) ? lo[i] : 0.0), fabs(isfinite(hi[i]) ? hi[i] : 0.0)));
+            viol = fmax(viol, fmax(lo[i] - tv, tv - hi[i]) / scl);
+            if ((y[i] > 0 && hi[i] - tv > 10 * scl) || (y[i] < 0 && tv - lo[i] > 10 * scl)) viol = fmax(viol, 1e3);
+        }
+        for (int j = 0; j < nc; ++j) {
+            double hv = 0.0;
+            for (int k = 0; k < nu; ++k) hv += HSu[(size_t)j * nu + k] * v[k];
+            double scl = rtol * fmax(fabs(h_hi[j] - h_lo[j]), 1e-12);
+            viol = fmax(viol, fmax(hv - s[j] - h_hi[j], h_lo[j] - hv - s[j]) / scl);
+            viol = fmax(viol, -s[j] / scl);
+            if (yup[j] < 0 || ylo[j] > 0 || ys[j] > 0) viol = fmax(viol, 1e3);
+        }
+        stat /= scale;
+        info[1] = stat;
+        info[2] = viol;
+        if (!(stat <= 1e-8) || !(viol <= 10.0)) status = 6;
+    }
+    free(C);
+    free(kind);
+    return status;
 }

@@ -40,6 +40,7 @@ enabled = True
 _LIB = None
 _ZOH = None
 _STAGE = None
+_DUAL = None
 _TRIED = False
 #: why the kernel is or is not in use (for ``latstab bench`` and error reports)
 status = "not loaded yet"
@@ -76,7 +77,7 @@ def _build(target: Path) -> None:
 
 
 def _load():
-    global _LIB, _ZOH, _STAGE, _TRIED, status
+    global _LIB, _ZOH, _STAGE, _DUAL, _TRIED, status
     _TRIED = True
     if os.environ.get(ENV_SWITCH, "1") == "0":
         status = f"disabled by {ENV_SWITCH}=0"
@@ -99,7 +100,10 @@ def _load():
     s = lib.latstab_stage
     s.restype = ctypes.c_int
     s.argtypes = [ctypes.c_void_p] * 10
-    _LIB, _ZOH, _STAGE = fn, z, s
+    q = lib.latstab_mpc_dual
+    q.restype = ctypes.c_int
+    q.argtypes = [ctypes.c_int] * 4 + [ctypes.c_double] * 3 + [ctypes.c_void_p] * 11
+    _LIB, _ZOH, _STAGE, _DUAL = fn, z, s, q
     status = f"compiled ({target})"
     return fn
 
@@ -270,3 +274,37 @@ def _model_structure():
 def _actuators():
     from vehicle.geometry import ACTUATORS
     return ACTUATORS
+
+
+# --- the condensed QP by the dual active-set method (latstab_mpc_dual) ---------------------
+
+#: latstab_mpc_dual's return codes
+DUAL_STATUS = {0: "optimal", 1: "infeasible", 2: "max_iter", 3: "degenerate", 4: "no slack curvature",
+               5: "priced above rho", 6: "KKT check failed", 7: "time limit", -1: "out of memory"}
+
+
+def dual_qp(qp, L, soft: bool, max_iter: int = 500, margin: float = 1e-3, rtol: float = 1e-9,
+            time_limit: float | None = None):
+    """(status code, z, y, info) of the condensed QP ``qp`` by the compiled dual active-set method.
+
+    ``L``: the Cholesky factor of ``qp.Hvv`` (lower).  ``soft`` solves the full
+    exact-penalty QP, else the slack-free one (its optimum certified when every
+    state-row multiplier is below (1 - margin) rho).  ``z`` = [v, s] and ``y`` (OSQP's
+    rows and signs) are the QP's; ``info`` = (iterations, stationarity residual relative
+    to the gradient's scale, worst row violation relative to its tolerance, active rows).
+    ``time_limit`` [s] stops it between iterations.  The point is returned as optimal only after the full QP's KKT conditions were
+    checked in C (status 0); see ``DUAL_STATUS`` for the others.
+    """
+    if not available():
+        raise RuntimeError(f"the compiled kernel is not available: {status}")
+    st = qp.structure
+    nu, nc = st.N * st.m, st.N * st.c
+    Lc = np.ascontiguousarray(L, dtype=float)
+    arrays = [Lc, qp.Hvv, qp.g, qp.Hss, qp.Tv, qp.HSu, qp.lower, qp.upper]
+    arrays = [np.ascontiguousarray(a, dtype=float) for a in arrays]
+    z = np.empty(nu + nc)
+    y = np.empty(nu + 3 * nc)
+    info = np.zeros(4)
+    rc = _DUAL(nu, nc, int(bool(soft)), int(max_iter), float(margin), float(rtol), float(time_limit or 0.0),
+               *(a.ctypes.data for a in arrays), z.ctypes.data, y.ctypes.data, info.ctypes.data)
+    return rc, z, y, info

@@ -247,7 +247,7 @@ class QPSolution:
     objective: float
     z: np.ndarray = field(repr=False, default=None)
     y: np.ndarray = field(repr=False, default=None)
-    #: how the OSQP backend found it: ``unconstrained``, ``active-set`` (exact shortcuts),
+    #: how the OSQP backend found it: ``unconstrained``, ``dual``, ``active-set`` (exact shortcuts),
     #: ``hard`` (slack-free QP, certified), ``hard-rejected``, ``soft`` (full QP), ``rescue``
     phase: str = ""
 

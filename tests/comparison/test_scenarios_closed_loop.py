@@ -198,7 +198,7 @@ def test_solve_passes_ipopt_options(capsys):
 def test_ev_asking_for_too_much_yaw_settles_on_the_rear_slip_bound():
     from comparison.metrics import trajectory_metrics
     sc = load_scenario("ev_torque_vectoring_limit")
-    df = run_closed_loop(sc, "realtime", steps=150)            # OSQP, rescued where it stalls
+    df = run_closed_loop(sc, "realtime", steps=150)
     m = trajectory_metrics(df, sc)
     assert m["binding_constraint"] == "rear_slip" and m["not_optimal"] == 0
     assert df.r.iloc[-1] < 0.8 * df.r_d.iloc[-1]                  # it does not get the yaw it asked for
@@ -213,4 +213,7 @@ def test_ev_asking_for_too_much_yaw_settles_on_the_rear_slip_bound():
         v, Rw = df.u - s * df.r, p.R_w * df[f"omega_{w}"]
         assert ((Rw - v) / np.maximum(Rw, v)).abs().max() <= p.lambda_max, w
     assert m["worst_wheel_slip"] == 0.0 and m["max_wheel_slip"] <= p.lambda_max
-    assert df["flags"].str.contains("rescued").any()              # OSQP alone stalls on these QPs
+    # riding the bound: OSQP alone stalled on these QPs and qpOASES had to rescue them; the compiled
+    # dual active set now solves every one OSQP is not needed for, exactly
+    assert (df.phase == "dual").sum() > 20
+    assert not df["flags"].str.contains("rescued").any()

@@ -130,8 +130,9 @@ def test_hard_first_point_is_the_full_qps_optimum():
     from realtime.qp import build_qp, stabilizing_gain
     prob = _active_yaw_problem()
     qp = build_qp(prob, K=stabilizing_gain(prob))
-    hard = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, rescue=None).solve(qp)
-    full = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_first=False, rescue=None).solve(qp)
+    # OSQP's own attempts: the compiled dual active set (tested below) would solve it first
+    hard = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, rescue=None, dual_active_set=False).solve(qp)
+    full = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_first=False, rescue=None, dual_active_set=False).solve(qp)
     oracle = solve_problem(prob, "casadi-qpoases", tol=1e-10)      # active set, another solver
     assert hard.phase == "hard" and full.phase == "soft"
     # a state constraint is active (non-zero multiplier) yet below its price: no slack pays
@@ -152,7 +153,7 @@ def test_hard_point_is_refused_when_violating_pays():
     # feasible, but at this price violating the yaw bound beats tracking less
     prob = _active_yaw_problem(slack_penalty=1e-2, slack_quadratic=0.0)
     qp = build_qp(prob, K=stabilizing_gain(prob))
-    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, rescue=None)
+    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, rescue=None, dual_active_set=False)
     sol = backend.solve(qp)
     assert backend.last_hard[0] == "optimal" and sol.phase == "soft" and sol.status == "optimal"
     oracle = solve_problem(prob, "casadi-qpoases", tol=1e-10)
@@ -168,7 +169,8 @@ def test_full_qp_goes_first_while_plans_need_slack():
     bad = build_problem(p, s, x, np.zeros(8), np.zeros(6))
     good = _active_yaw_problem()
     backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=5000, rescue=None,   # the policy, not the budget
-                          active_set_guess=False)         # (the previous active set would solve the repeats)
+                          active_set_guess=False,         # (the previous active set would solve the repeats)
+                          dual_active_set=False)
     qp_bad, qp_good = (build_qp(pr, K=stabilizing_gain(pr)) for pr in (bad, good))
     first = backend.solve(qp_bad)
     assert backend.last_hard[0] == "infeasible" and first.phase == "soft" and first.slack.max() > 0.05
@@ -194,7 +196,7 @@ def test_near_tolerance_check_accepts_an_optimum_and_refuses_a_perturbed_point()
     p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)          # slack active: every row type in play
     prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
     qp = build_qp(prob, K=stabilizing_gain(prob))
-    full = OSQPBackend(eps_abs=1e-10, eps_rel=1e-10, hard_first=False, rescue=None).solve(qp)
+    full = OSQPBackend(eps_abs=1e-10, eps_rel=1e-10, hard_first=False, rescue=None, dual_active_set=False).solve(qp)
     assert full.status == "optimal"
     check = OSQPBackend(eps_abs=1e-6, eps_rel=1e-6)
     assert check._near_tolerance(qp, full.z, full.y)
@@ -211,18 +213,19 @@ def test_rescue_solves_the_full_qp_osqp_misses_and_respects_the_budget():
     qp = build_qp(prob, K=stabilizing_gain(prob))
     exact = CasadiConicBackend("qpoases").solve(qp)
     # two OSQP iterations on the full QP cannot reach 1e-9: the rescue takes over
-    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=2, rescue_after=2, active_set_guess=False)
+    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=2, rescue_after=2, active_set_guess=False,
+                          dual_active_set=False)
     sol = backend.solve(qp)
     assert sol.phase == "rescue" and sol.status == "optimal"
     assert np.allclose(sol.u, exact.u, atol=1e-9) and sol.slack.max() > 0.05
     assert backend.solve(qp).phase == "rescue"                   # first while plans need slack
     # a budget at or below rescue_after is the caller's: no rescue, the failure is reported
-    tight = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, max_iter=2, rescue_after=2)
+    tight = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, max_iter=2, rescue_after=2, dual_active_set=False)
     assert tight.solve(qp).status == "max_iter"
     # and the controller flags a rescued step
     mpc = RealtimeMPC(p, s, tol=1e-9)
     mpc.backend.rescue_after = mpc.backend.hard_max_iter = 2
-    mpc.backend.active_set_guess = False
+    mpc.backend.active_set_guess = mpc.backend.dual_active_set = False
     mpc.backend.settings["max_iter"] = 10000
     res = mpc.step(x, np.zeros(8), np.zeros(6))
     assert "rescued" in res.flags and "slack" in res.flags and res.status == "optimal"

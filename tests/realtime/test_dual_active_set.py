@@ -1,0 +1,103 @@
+"""The compiled dual active-set solver (realtime.kernel.dual_qp) against qpOASES and the KKT conditions.
+
+qpOASES (through CasADi) is a different active-set code and serves as the oracle; the KKT
+residual P z + q + A'y is formed here in numpy from the dense QP, independently of the C check.
+"""
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from realtime import kernel
+from realtime.activeset import hessian_factor
+from realtime.backends import CasadiConicBackend, OSQPBackend
+from realtime.qp import CondensedQP, build_qp, stabilizing_gain, structure
+from tests.realtime.test_controller import _active_yaw_problem, _dallara_case
+from vehicle.problem import build_problem
+
+pytestmark = pytest.mark.skipif(not kernel.available(), reason=f"no compiled kernel: {kernel.status}")
+
+
+def _kkt(qp, z, y):
+    return np.abs(qp.H @ z + qp.g + qp.A.T @ y).max() / max(1.0, np.abs(qp.g).max())
+
+
+def _random_qp(seed: int, N=4, m=2, c=2, curvature=True) -> CondensedQP:
+    """A condensed-QP-shaped problem: dense PD Hvv, block lower-triangular rows, random bounds."""
+    rng = np.random.default_rng(seed)
+    nu, nc = N * m, N * c
+    M = rng.normal(size=(nu, nu))
+    Hvv = M @ M.T + 0.1 * np.eye(nu)
+    tri = lambda r: np.kron(np.tril(np.ones((N, N))), np.ones((r, m)))
+    Tv = (np.eye(nu) + 0.3 * rng.normal(size=(nu, nu))) * tri(m)
+    HSu = rng.normal(size=(nc, nu)) * tri(c)
+    g = np.concatenate([rng.normal(size=nu) * 5.0, rng.uniform(0.5, 5.0, size=nc)])   # [g_v, rho]
+    width_u, width_h = rng.uniform(0.1, 2.0, size=nu), rng.uniform(0.05, 1.0, size=nc)
+    mid_u, mid_h = rng.normal(size=nu) * 0.5, rng.normal(size=nc) * 0.5
+    inf = np.full(nc, np.inf)
+    lower = np.concatenate([mid_u - width_u, -inf, mid_h - width_h, np.zeros(nc)])
+    upper = np.concatenate([mid_u + width_u, mid_h + width_h, inf, inf])
+    Hss = rng.uniform(0.01, 1.0, size=nc) if curvature else np.zeros(nc)
+    return CondensedQP(structure(N, m, c), Hvv, Hss, g, Tv, HSu, lower, upper, 0.0, None,
+                       np.zeros(N * 3), np.zeros(nu))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_dual_solves_random_condensed_qps_as_qpoases_does(seed):
+    qp = _random_qp(seed)
+    L, info = hessian_factor(qp)
+    assert info == 0
+    oracle = CasadiConicBackend("qpoases", tol=1e-12).solve(qp)
+    assert oracle.status == "optimal"
+    scale = max(1.0, abs(oracle.objective))
+    # the full exact-penalty QP is strictly convex and always feasible: solved, every time
+    rc, z, y, info = kernel.dual_qp(qp, L, soft=True)
+    assert rc == 0, kernel.DUAL_STATUS[rc]
+    assert abs(qp.objective(z) - oracle.objective) <= 1e-9 * scale
+    assert np.allclose(z, oracle.z, atol=1e-7)
+    assert _kkt(qp, z, y) < 1e-9
+    # the slack-free QP: optimal only where no slack pays, infeasible only where slack is needed
+    rc, z, y, info = kernel.dual_qp(qp, L, soft=False)
+    assert rc in (0, 1, 5), kernel.DUAL_STATUS[rc]
+    if rc == 0:
+        assert np.all(z[qp.Hvv.shape[0]:] == 0)
+        assert abs(qp.objective(z) - oracle.objective) <= 1e-9 * scale
+        assert _kkt(qp, z, y) < 1e-9
+    else:
+        assert oracle.slack.max() > 0          # either way the optimum violates something
+
+
+def test_dual_refuses_a_full_qp_without_slack_curvature():
+    qp = _random_qp(7, curvature=False)
+    L, _ = hessian_factor(qp)
+    assert kernel.dual_qp(qp, L, soft=True)[0] == 4
+    assert kernel.dual_qp(qp, L, soft=False, max_iter=0)[0] == 2          # and it keeps its budget
+
+
+@pytest.mark.parametrize("case", ["active", "infeasible"])
+def test_backend_takes_the_dual_path_on_mpc_qps(case):
+    if case == "active":
+        prob = _active_yaw_problem()                                # yaw-rate rows held at the bound
+    else:
+        p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)          # no plan meets the yaw bound
+        prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+    qp = build_qp(prob, K=stabilizing_gain(prob))
+    oracle = CasadiConicBackend("qpoases", tol=1e-12).solve(qp)
+    backend = OSQPBackend()
+    sol = backend.solve(qp)
+    assert sol.phase == "dual" and sol.status == "optimal"
+    assert backend.last_dual[-1][0] == 0
+    assert [rc for rc, _ in backend.last_dual] == ([0] if case == "active" else [1, 0])
+    assert sol.objective == pytest.approx(oracle.objective, rel=1e-10)
+    assert np.allclose(sol.u, oracle.u, atol=1e-8)
+    assert _kkt(qp, sol.z, sol.y) < 1e-9
+    if case == "infeasible":
+        assert sol.slack.max() > 0.05 and backend.solve(qp).phase == "dual"   # slack: full QP first
+        assert [rc for rc, _ in backend.last_dual] == [0]
+
+
+def test_dual_answers_within_the_time_budget_or_hands_over():
+    prob = _active_yaw_problem()
+    qp = build_qp(prob, K=stabilizing_gain(prob))
+    L, _ = hessian_factor(qp)
+    assert kernel.dual_qp(qp, L, soft=False, time_limit=1e-9)[0] == 7
