@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 
+from . import kernel
 from .qp import CondensedQP, QPSolution, lapack, unpack
 
 
@@ -52,6 +53,13 @@ def solve_unconstrained(qp: CondensedQP) -> QPSolution | None:
     t0 = time.perf_counter()
     st = qp.structure
     nu, nc = st.N * st.m, st.N * st.c
+    if kernel.enabled and kernel.available():     # the same steps in one compiled call
+        rc, L, v, u, obj = kernel.unconstrained(qp)
+        if getattr(qp, "_hvv_factor", None) is None:
+            qp._hvv_factor = (L, 0) if rc >= 0 else None
+        if rc != 0:
+            return None
+        return _unconstrained_solution(qp, np.concatenate([v, np.zeros(nc)]), u.reshape(st.N, st.m), obj, t0)
     L, info = hessian_factor(qp)
     if info != 0:
         return None
@@ -66,12 +74,17 @@ def solve_unconstrained(qp: CondensedQP) -> QPSolution | None:
     if np.any(h_rows > hi[nu:nu + nc]) or np.any(h_rows < lo[nu + nc:nu + 2 * nc]):
         return None
     z = np.concatenate([v, np.zeros(nc)])
-    u, s = unpack(qp, z)
+    return _unconstrained_solution(qp, z, unpack(qp, z)[0], qp.objective(z), t0)
+
+
+def _unconstrained_solution(qp, z, u, objective, t0) -> QPSolution:
+    st = qp.structure
+    nu, nc = st.N * st.m, st.N * st.c
     y = np.zeros(st.n_rows)
     y[nu + 2 * nc:] = -qp.g[nu:]           # the s >= 0 rows carry the slack prices (rho - |y_h| = rho)
-    return QPSolution(u=u, slack=s, status="optimal", raw_status="unconstrained optimum meets every row",
-                      iterations=0, solve_time=time.perf_counter() - t0, objective=qp.objective(z), z=z, y=y,
-                      phase="unconstrained")
+    return QPSolution(u=u, slack=np.zeros((st.N, st.c)), status="optimal",
+                      raw_status="unconstrained optimum meets every row", iterations=0,
+                      solve_time=time.perf_counter() - t0, objective=objective, z=z, y=y, phase="unconstrained")
 
 
 def hessian_factor(qp: CondensedQP):

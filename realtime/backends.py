@@ -237,15 +237,20 @@ class OSQPBackend:
                 _update(solver, q, lo, hi, Px, Ax)
         return solver
 
-    def solve(self, qp: CondensedQP, warm_x: np.ndarray | None = None, warm_y: np.ndarray | None = None) -> QPSolution:
-        """Solve ``qp``; set up on first use or a new structure, else update values."""
-        sol = self._solve(qp, warm_x, warm_y)
+    def solve(self, qp: CondensedQP, warm_x: np.ndarray | None = None, warm_y: np.ndarray | None = None,
+              warm=None) -> QPSolution:
+        """Solve ``qp``; set up on first use or a new structure, else update values.
+
+        ``warm``: instead of ``warm_x``, ``warm_y``, a callable returning them, called only
+        when an iterative solver runs (the exact shortcuts need no start).
+        """
+        sol = self._solve(qp, warm_x, warm_y, warm)
         self._ws = None
         if self.active_set_guess and sol.status == "optimal" and sol.z is not None and sol.phase != "unconstrained":
             self._ws = (qp.structure, qp, sol.z)      # read off only when the next step needs it
         return sol
 
-    def _solve(self, qp: CondensedQP, warm_x, warm_y) -> QPSolution:
+    def _solve(self, qp: CondensedQP, warm_x, warm_y, warm=None) -> QPSolution:
         st = qp.structure
         spent_iter, spent_time = 0, 0.0
         self.last_hard = None
@@ -272,6 +277,8 @@ class OSQPBackend:
                 if not self._needs_slack:
                     self._rescue_first = False
                 return sol
+        if warm is not None:
+            warm_x, warm_y = warm()
         if self._rescue_first and self._may_rescue(spent_time):
             sol = self._solve_rescue(qp, warm_x)
             if sol.status == "optimal":

@@ -21,7 +21,7 @@ from vehicle.problem import MPCProblem, MPCSettings, build_problem
 from vehicle.tires import make_tire
 
 from . import kernel
-from .backends import make_backend
+from .backends import OSQPBackend, make_backend
 from .qp import QPSolution, build_qp, shift_duals, stabilizing_gain, to_decisions
 
 #: Slack above this (physical units, relative to the bound) counts as used.
@@ -140,15 +140,21 @@ class RealtimeMPC:
             self._K = stabilizing_gain(problem)
         qp = build_qp(problem, K=self._K)
         t2 = time.perf_counter()
-        warm = warm_y = None
-        prev = self._prev.solution if self._prev is not None else None
-        if prev is not None and prev.z is not None and prev.z.shape[0] == qp.structure.n_z:
-            u_w = np.vstack([self._prev.plan_u[1:], self._prev.plan_u[-1:]])
-            s_w = np.vstack([self._prev.slack[1:], self._prev.slack[-1:]])
-            warm = np.concatenate([to_decisions(qp, u_w), s_w.ravel()])
-            if prev.y is not None:
-                warm_y = shift_duals(qp.structure, prev.y)
-        sol = self.backend.solve(qp, warm_x=warm, warm_y=warm_y)
+        prev = self._prev
+
+        def warm():
+            """The previous plan and duals shifted one stage: OSQP's start (not needed by the shortcuts)."""
+            sol = prev.solution if prev is not None else None
+            if sol is None or sol.z is None or sol.z.shape[0] != qp.structure.n_z:
+                return None, None
+            u_w = np.vstack([prev.plan_u[1:], prev.plan_u[-1:]])
+            s_w = np.vstack([prev.slack[1:], prev.slack[-1:]])
+            x_w = np.concatenate([to_decisions(qp, u_w), s_w.ravel()])
+            return x_w, (shift_duals(qp.structure, sol.y) if sol.y is not None else None)
+        if isinstance(self.backend, OSQPBackend):
+            sol = self.backend.solve(qp, warm=warm)
+        else:
+            sol = self.backend.solve(qp, *warm())
         t3 = time.perf_counter()
         flags = ["rescued"] if sol.phase == "rescue" else []
         if sol.status == "optimal" or sol.status == "inaccurate":

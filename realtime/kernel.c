@@ -756,3 +756,61 @@ int latstab_mpc_dual(int nu, int nc, int soft, int max_iter, double margin, doub
     free(kind);
     return status;
 }
+
+/* ------------------------------------------------------------------------------------------
+ * The unconstrained optimum of the condensed QP and whether it meets every row.
+ *
+ * L = chol(Hvv) (lower, row major, zeros above), v = -Hvv^{-1} g_v, u = Tv v + t and the
+ * objective 1/2 v'Hvv v + g_v'v + constant.  Returns 0 when v meets every input and state row
+ * (it is then the QP's optimum, with zero slack and multipliers), 1 when a row is violated,
+ * -1 when Hvv is not positive definite or a result is not finite.
+ * ------------------------------------------------------------------------------------------ */
+int latstab_unconstrained(int nu, int nc, const double *Hvv, const double *g, const double *Tv,
+                          const double *HSu, const double *lo, const double *hi, const double *free_u,
+                          double constant, double *L, double *v, double *u, double *obj) {
+    for (int i = 0; i < nu; ++i) {
+        for (int j = 0; j <= i; ++j) {
+            double acc = Hvv[(size_t)i * nu + j];
+            for (int k = 0; k < j; ++k) acc -= L[(size_t)i * nu + k] * L[(size_t)j * nu + k];
+            if (i == j) {
+                if (!(acc > 0.0)) return -1;
+                L[(size_t)i * nu + i] = sqrt(acc);
+            } else {
+                L[(size_t)i * nu + j] = acc / L[(size_t)j * nu + j];
+            }
+        }
+        for (int j = i + 1; j < nu; ++j) L[(size_t)i * nu + j] = 0.0;
+    }
+    /* L w = -g, L' v = w */
+    for (int i = 0; i < nu; ++i) {
+        double acc = -g[i];
+        for (int k = 0; k < i; ++k) acc -= L[(size_t)i * nu + k] * v[k];
+        v[i] = acc / L[(size_t)i * nu + i];
+    }
+    for (int i = nu - 1; i >= 0; --i) {
+        double acc = v[i];
+        for (int k = i + 1; k < nu; ++k) acc -= L[(size_t)k * nu + i] * v[k];
+        v[i] = acc / L[(size_t)i * nu + i];
+    }
+    double f = constant;
+    for (int i = 0; i < nu; ++i) {
+        double hv = 0.0;
+        for (int k = 0; k < nu; ++k) hv += Hvv[(size_t)i * nu + k] * v[k];
+        f += v[i] * (0.5 * hv + g[i]);
+    }
+    *obj = f;
+    if (!isfinite(f)) return -1;
+    int feasible = 1;
+    for (int i = 0; i < nu; ++i) {
+        double acc = 0.0;
+        for (int k = 0; k <= i && k < nu; ++k) acc += Tv[(size_t)i * nu + k] * v[k];
+        u[i] = acc + free_u[i];
+        if (acc < lo[i] || acc > hi[i]) feasible = 0;
+    }
+    for (int j = 0; j < nc && feasible; ++j) {
+        double acc = 0.0;
+        for (int k = 0; k < nu; ++k) acc += HSu[(size_t)j * nu + k] * v[k];
+        if (acc > hi[nu + j] || acc < lo[nu + nc + j]) feasible = 0;
+    }
+    return feasible ? 0 : 1;
+}

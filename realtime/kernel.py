@@ -41,6 +41,7 @@ _LIB = None
 _ZOH = None
 _STAGE = None
 _DUAL = None
+_UNC = None
 _TRIED = False
 #: why the kernel is or is not in use (for ``latstab bench`` and error reports)
 status = "not loaded yet"
@@ -77,7 +78,7 @@ def _build(target: Path) -> None:
 
 
 def _load():
-    global _LIB, _ZOH, _STAGE, _DUAL, _TRIED, status
+    global _LIB, _ZOH, _STAGE, _DUAL, _UNC, _TRIED, status
     _TRIED = True
     if os.environ.get(ENV_SWITCH, "1") == "0":
         status = f"disabled by {ENV_SWITCH}=0"
@@ -103,7 +104,10 @@ def _load():
     q = lib.latstab_mpc_dual
     q.restype = ctypes.c_int
     q.argtypes = [ctypes.c_int] * 4 + [ctypes.c_double] * 3 + [ctypes.c_void_p] * 11
-    _LIB, _ZOH, _STAGE, _DUAL = fn, z, s, q
+    c = lib.latstab_unconstrained
+    c.restype = ctypes.c_int
+    c.argtypes = [ctypes.c_int] * 2 + [ctypes.c_void_p] * 7 + [ctypes.c_double] + [ctypes.c_void_p] * 4
+    _LIB, _ZOH, _STAGE, _DUAL, _UNC = fn, z, s, q, c
     status = f"compiled ({target})"
     return fn
 
@@ -245,10 +249,16 @@ def stage(p, settings, plant_x, W0, tire, bank: float = 0.0, x0=None):
     return _stage_result(p, settings, struct, u, W0, dp, wheels, out, cuts, x0 is not None)
 
 
-def _stage_result(p, settings, struct, u, W0, dp, wheels, out, cuts, caps):
+@lru_cache(maxsize=1)
+def _vehicle_types():
     from vehicle.discretize import DiscreteModel
     from vehicle.models import LinearModel, OperatingPoint, actuator_matrix
     from vehicle.tires import TireLinearization
+    return DiscreteModel, LinearModel, OperatingPoint, actuator_matrix, TireLinearization
+
+
+def _stage_result(p, settings, struct, u, W0, dp, wheels, out, cuts, caps):
+    DiscreteModel, LinearModel, OperatingPoint, actuator_matrix, TireLinearization = _vehicle_types()
     n = len(struct.states)
     Ad, Ed, Dd, Cdp, Cdk, A, E, D, tv, cv = (out[c] for c in cuts)
     tv = tv.reshape(7, 4)
@@ -308,3 +318,24 @@ def dual_qp(qp, L, soft: bool, max_iter: int = 500, margin: float = 1e-3, rtol: 
     rc = _DUAL(nu, nc, int(bool(soft)), int(max_iter), float(margin), float(rtol), float(time_limit or 0.0),
                *(a.ctypes.data for a in arrays), z.ctypes.data, y.ctypes.data, info.ctypes.data)
     return rc, z, y, info
+
+
+def unconstrained(qp):
+    """(code, L, v, u, objective): the condensed QP's unconstrained optimum in one compiled call.
+
+    ``L`` is the Cholesky factor of ``qp.Hvv`` (lower, zeros above), ``v`` the minimizer
+    of the cost alone, ``u = Tv v + t`` and the objective with the constant.  ``code`` 0:
+    ``v`` meets every row, so it is the QP's optimum; 1: a row is violated; -1: Hvv is
+    not positive definite (or a result not finite).
+    """
+    if not available():
+        raise RuntimeError(f"the compiled kernel is not available: {status}")
+    st = qp.structure
+    nu, nc = st.N * st.m, st.N * st.c
+    arrays = [np.ascontiguousarray(a, dtype=float) for a in (qp.Hvv, qp.g, qp.Tv, qp.HSu, qp.lower, qp.upper,
+                                                             qp.free_u)]
+    out = np.empty(nu * nu + 2 * nu + 1)
+    L, v, u, obj = out[:nu * nu].reshape(nu, nu), out[nu * nu:nu * nu + nu], out[nu * nu + nu:-1], out[-1:]
+    rc = _UNC(nu, nc, *(a.ctypes.data for a in arrays), float(qp.constant), L.ctypes.data, v.ctypes.data,
+              u.ctypes.data, obj.ctypes.data)
+    return rc, L, v, u, float(obj[0])

@@ -339,7 +339,7 @@ def _build_qp_kernel(problem, K) -> CondensedQP:
     st = structure(N, m, c)
     nu, nc = N * m, N * c
     i_off, i_size, o_off, template = _kernel_layout(N, n, m, c)
-    buf = np.empty(i_size)
+    buf = _packed_constants(problem, i_off, i_size).copy()
     put = lambda name, value: buf.__setitem__(slice(*i_off[name]), np.ravel(value))
     put("A", problem.A[0])
     put("B", problem.B[0])
@@ -349,9 +349,7 @@ def _build_qp_kernel(problem, K) -> CondensedQP:
         put("K", K)
     base = problem.Ed[0] @ problem.W0 + problem.Dd[0] + problem.Cphi[0] * problem.bank
     buf[slice(*i_off["aff"])].reshape(N, n)[:] = base + np.multiply.outer(problem.kappa, problem.Ckap[0])
-    for name, value in (("x0", problem.x0), ("xref", problem.x_ref), ("Q", problem.Q), ("P", problem.P),
-                        ("R", problem.R), ("H", problem.H), ("hlb", problem.h_lb), ("hub", problem.h_ub),
-                        ("ulb", problem.u_lb), ("uub", problem.u_ub)):
+    for name, value in (("x0", problem.x0), ("xref", problem.x_ref), ("ulb", problem.u_lb), ("uub", problem.u_ub)):
         put(name, value)
     out = template.copy()
     g = out[slice(*o_off["g"])]
@@ -367,6 +365,33 @@ def _build_qp_kernel(problem, K) -> CondensedQP:
     Hss = 2 * np.tile(problem.rho_quadratic, N) if problem.rho_quadratic is not None else np.zeros(nc)
     return CondensedQP(st, view("Hvv", nu, nu), Hss, g, view("Tv", nu, nu), view("HSu", nc, nu), view("lo"),
                        view("hi"), float(out[o_off["const"][0]]), None, view("e"), view("t"), source=(problem, K))
+
+
+_PACKED: dict = {}
+
+
+def _packed_constants(problem, i_off, i_size) -> np.ndarray:
+    """The kernel's input buffer with the weights and constraint rows filled in (read-only).
+
+    They are the same read-only arrays from step to step (vehicle.problem caches them per
+    settings and speed), so they are packed once per set of arrays, recognized by
+    identity; writable arrays (which could change in place) are packed every time.
+    """
+    arrays = (problem.Q, problem.P, problem.R, problem.H, problem.h_lb, problem.h_ub)
+    cacheable = not any(a.flags.writeable for a in arrays)
+    key = (i_size,) + tuple(id(a) for a in arrays)
+    hit = _PACKED.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], arrays)):
+        return hit[1]
+    buf = np.zeros(i_size)
+    for name, value in zip(("Q", "P", "R", "H", "hlb", "hub"), arrays):
+        buf[slice(*i_off[name])] = np.ravel(value)
+    buf.setflags(write=False)
+    if cacheable:
+        if len(_PACKED) > 64:
+            _PACKED.clear()
+        _PACKED[key] = (arrays, buf)      # holding the arrays keeps their ids from being reused
+    return buf
 
 
 def _diag_or_none(M: np.ndarray):

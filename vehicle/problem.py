@@ -415,7 +415,8 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     """
     plant_x = np.asarray(plant_x, float)
     W0 = np.asarray(W0, float)
-    if not (np.all(np.isfinite(plant_x)) and np.all(np.isfinite(W0))):
+    # a sum is finite only if every term is (NaN and inf propagate); the elementwise test decides otherwise
+    if not math.isfinite(plant_x.sum() + W0.sum()) and not (np.isfinite(plant_x).all() and np.isfinite(W0).all()):
         raise ValueError(f"plant state or actuation is not finite: x={plant_x}, W0={W0}")
     names = plant_states(p)
     u = check_speed(plant_x[names.index("u")])
