@@ -44,16 +44,33 @@ def _case(vehicle: str, N: int):
     return p, plant, s, x, W0, ref
 
 
+#: bench variants of the osqp backend: the compiled kernel off, or OSQP alone
+VARIANTS = ("osqp-numpy", "osqp-only")
+
+
 @contextmanager
 def _condensing(backend: str):
-    """``osqp-numpy`` is osqp with the compiled condensing kernel switched off (the same run's A/B)."""
+    """The realtime backend name for a bench row, and the kernel switch for it.
+
+    ``osqp-numpy`` is osqp with the compiled kernel switched off (numpy linearization and
+    condensing, the shortcuts in numpy): the same run's A/B of the kernel.
+    ``osqp-only`` is OSQP alone: compiled condensing, but none of the exact shortcuts
+    (unconstrained optimum, dual active set, previous active set) and no qpOASES rescue.
+    """
     from realtime import kernel
     before = kernel.enabled
     kernel.enabled = backend != "osqp-numpy"
     try:
-        yield "osqp" if backend == "osqp-numpy" else backend
+        yield "osqp" if backend in VARIANTS else backend
     finally:
         kernel.enabled = before
+
+
+def _configure(mpc, backend: str) -> None:
+    if backend == "osqp-only":
+        b = mpc.backend
+        b.unconstrained_first = b.dual_active_set = b.active_set_guess = False
+        b.rescue = None
 
 
 def time_realtime(vehicle: str, N: int, backend: str, steps: int) -> dict:
@@ -63,6 +80,7 @@ def time_realtime(vehicle: str, N: int, backend: str, steps: int) -> dict:
     phases: dict = {}
     with _condensing(backend) as name:
         mpc = RealtimeMPC(p, s, backend=name, tol=1e-5 if name == "osqp" else 1e-7)
+        _configure(mpc, backend)
         for k in range(steps):
             res = mpc.step(x, W, ref(k))
             times.append(res.step_time)
@@ -88,11 +106,13 @@ def time_scenario(name: str, backend: str, tol: float | None = None) -> dict:
     with _condensing(backend) as name:
         tol = tol if tol is not None else (1e-5 if name == "osqp" else 1e-7)
         ctrl = RealtimeController(sc.vehicle, sc.settings, backend=name, tol=tol)
+        _configure(ctrl.mpc, backend)
         df = run_closed_loop(sc, ctrl)
     t = df.step_time.to_numpy()[1:]                     # the first step sets the solver up
-    return {"vehicle": f"{sc.vehicle.name} ({name})", "N": sc.settings.N, "times": t,
+    return {"vehicle": sc.name, "N": sc.settings.N, "times": t,
             "iterations": df.iterations.to_numpy()[1:], "not_optimal": int((df.status != "optimal").sum()),
-            "rescued": int(df["flags"].str.contains("rescued").sum())}
+            "rescued": int(df["flags"].str.contains("rescued").sum()),
+            "phases": ", ".join(f"{k} {v}" for k, v in df.phase.iloc[1:].value_counts().items())}
 
 
 def time_naive(vehicle: str, N: int, steps: int) -> dict:
@@ -170,6 +190,7 @@ def run(args) -> int:
         for i, b in enumerate(args.backend):
             r = time_scenario(args.scenario, b)
             rows.append(_row(r["vehicle"], r["N"], b, r["times"], r["iterations"], r["not_optimal"], r["rescued"]))
+            rows[-1]["phases"] = r["phases"] if b.startswith("osqp") else ""
             bar.update(i + 1, len(args.backend), f"{args.scenario} {b}")
         df = pd.DataFrame(rows)
     else:
@@ -180,8 +201,8 @@ def run(args) -> int:
             "not_optimal", "rescued"] + (["speedup_vs_naive"] if "speedup_vs_naive" in df else [])
     print(format_frame(df[cols].set_index(["vehicle", "N", "backend"]), digits=4))
     if "phases" in df:
-        print("\nhow the osqp rows' steps were solved (unconstrained / active-set: exact shortcuts; "
-              "hard / soft: OSQP; rescue: qpOASES):")
+        print("\nhow the osqp rows' steps were solved (unconstrained, dual, active-set: exact shortcuts; "
+              "hard, soft: OSQP; rescue: qpOASES; fallback: shifted plan):")
         for _, r in df[df.phases.fillna("") != ""].iterrows():
             print(f"  {r.vehicle} N={r.N} {r.backend}: {r.phases}")
     from realtime import kernel

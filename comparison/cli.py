@@ -61,9 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "implementation measured in the same run.")
     rt.add_argument("--vehicle", nargs="+", default=["dallara_av21", "general_ev"], help="vehicles to time")
     rt.add_argument("--N", type=int, nargs="+", default=[10, 50], help="horizons")
-    rt.add_argument("--backend", nargs="+", default=["osqp", "osqp-numpy", "casadi-osqp", "casadi-qpoases", "casadi-hpipm"],
-                    choices=["osqp", "osqp-numpy", "casadi-osqp", "casadi-qpoases", "casadi-hpipm"],
-                    help="QP backends (osqp-numpy: osqp with the numpy condensing instead of the compiled kernel)")
+    rt.add_argument("--backend", nargs="+",
+                    default=["osqp", "osqp-numpy", "osqp-only", "casadi-osqp", "casadi-qpoases", "casadi-hpipm"],
+                    choices=["osqp", "osqp-numpy", "osqp-only", "casadi-osqp", "casadi-qpoases", "casadi-hpipm"],
+                    help="QP backends (osqp-numpy: osqp with the compiled kernel off, numpy throughout; "
+                         "osqp-only: OSQP alone, without the exact shortcuts and the qpOASES rescue)")
     rt.add_argument("--steps", type=int, default=300, help="closed-loop steps per case")
     rt.add_argument("--naive-steps", type=int, default=30, help="steps of the naive baseline (0: skip)")
     rt.add_argument("--scenario", default=None,

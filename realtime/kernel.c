@@ -765,10 +765,22 @@ int latstab_mpc_dual(int nu, int nc, int soft, int max_iter, double margin, doub
  * (it is then the QP's optimum, with zero slack and multipliers), 1 when a row is violated,
  * -1 when Hvv is not positive definite or a result is not finite.
  * ------------------------------------------------------------------------------------------ */
+typedef void (*potrf_fn)(char *uplo, int *n, double *a, int *lda, int *info);
+
 int latstab_unconstrained(int nu, int nc, const double *Hvv, const double *g, const double *Tv,
                           const double *HSu, const double *lo, const double *hi, const double *free_u,
-                          double constant, double *L, double *v, double *u, double *obj) {
-    for (int i = 0; i < nu; ++i) {
+                          double constant, double *L, double *v, double *u, double *obj, void *potrf) {
+    if (potrf) {
+        /* LAPACK's blocked Cholesky (the caller passes scipy's): column-major 'U' of the row-major
+         * copy leaves L in the row-major lower triangle */
+        char uplo = 'U';
+        int n_ = nu, info = 0;
+        memcpy(L, Hvv, sizeof(double) * (size_t)nu * nu);
+        ((potrf_fn)potrf)(&uplo, &n_, L, &n_, &info);
+        if (info != 0) return -1;
+        for (int i = 0; i < nu; ++i)
+            for (int j = i + 1; j < nu; ++j) L[(size_t)i * nu + j] = 0.0;
+    } else for (int i = 0; i < nu; ++i) {
         for (int j = 0; j <= i; ++j) {
             double acc = Hvv[(size_t)i * nu + j];
             for (int k = 0; k < j; ++k) acc -= L[(size_t)i * nu + k] * L[(size_t)j * nu + k];

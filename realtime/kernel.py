@@ -106,7 +106,7 @@ def _load():
     q.argtypes = [ctypes.c_int] * 4 + [ctypes.c_double] * 3 + [ctypes.c_void_p] * 11
     c = lib.latstab_unconstrained
     c.restype = ctypes.c_int
-    c.argtypes = [ctypes.c_int] * 2 + [ctypes.c_void_p] * 7 + [ctypes.c_double] + [ctypes.c_void_p] * 4
+    c.argtypes = [ctypes.c_int] * 2 + [ctypes.c_void_p] * 7 + [ctypes.c_double] + [ctypes.c_void_p] * 5
     _LIB, _ZOH, _STAGE, _DUAL, _UNC = fn, z, s, q, c
     status = f"compiled ({target})"
     return fn
@@ -337,5 +337,25 @@ def unconstrained(qp):
     out = np.empty(nu * nu + 2 * nu + 1)
     L, v, u, obj = out[:nu * nu].reshape(nu, nu), out[nu * nu:nu * nu + nu], out[nu * nu + nu:-1], out[-1:]
     rc = _UNC(nu, nc, *(a.ctypes.data for a in arrays), float(qp.constant), L.ctypes.data, v.ctypes.data,
-              u.ctypes.data, obj.ctypes.data)
+              u.ctypes.data, obj.ctypes.data, _lapack_pointer("dpotrf"))
     return rc, L, v, u, float(obj[0])
+
+
+@lru_cache(maxsize=8)
+def _lapack_pointer(name: str):
+    """The address of scipy's LAPACK routine ``name`` (Fortran interface), or None (the kernel's own loops).
+
+    scipy exports its LAPACK to compiled code as capsules (``scipy.linalg.cython_lapack``);
+    the blocked, vectorized dpotrf is 1.5-2x faster than plain loops from nu = 50 up.
+    """
+    try:
+        from scipy.linalg import cython_lapack
+        cap = cython_lapack.__pyx_capi__[name]
+        api = ctypes.pythonapi
+        api.PyCapsule_GetName.restype = ctypes.c_char_p
+        api.PyCapsule_GetName.argtypes = [ctypes.py_object]
+        api.PyCapsule_GetPointer.restype = ctypes.c_void_p
+        api.PyCapsule_GetPointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+        return api.PyCapsule_GetPointer(cap, api.PyCapsule_GetName(cap)) or None
+    except (ImportError, KeyError, AttributeError, ValueError):
+        return None

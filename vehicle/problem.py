@@ -442,7 +442,9 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             # stage j of this horizon is stage j+1 of the previous one
             jj = min(j + 1, N - 1)
             xs = plant_state_from_model(p, states, X_prev[min(j + 1, N)], u)
-            stages.append(_stage_model(p, settings, xs, W0 + G @ u_prev[jj], tire, bank, zoh)[1])
+            Wj = W0 + G @ u_prev[jj]
+            here = stage(p, settings, xs, Wj, tire, bank, None) if stage is not None else None
+            stages.append((here or numpy_stage(p, settings, xs, Wj, tire, bank, None, zoh))[1])
     elif mode == "trajectory":
         mode = "paper (first step of trajectory mode)"
     time_invariant = len(stages) == N and all(d is d0 for d in stages)

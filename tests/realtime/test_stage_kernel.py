@@ -73,16 +73,21 @@ def test_stage_kernel_equals_the_numpy_path(tire_model, case):
         assert kernel.stage(p, s, x, W, tire, bank)[2] is None       # no model state: no caps
 
 
-def test_problems_built_with_and_without_the_stage_kernel_agree():
+@pytest.mark.parametrize("linearization", ["paper", "trajectory"])
+def test_problems_built_with_and_without_the_stage_kernel_agree(linearization):
     p = V.load_vehicle("general_ev")
     plant = V.Plant(p, V.make_tire(p))
-    s = paper_settings(p)
+    s = paper_settings(p, linearization=linearization)
     rng = np.random.default_rng(3)
     ref = np.array([0, 0.3, 0, 0, *(4 * [25.0 / p.R_w])])
     for x, W, bank in _states(p, plant, rng, 4):
         W[1::2] = 0.0
-        a = build_problem(p, s, x, W, ref, bank=bank, stage=kernel.stage, zoh=kernel.zoh)
-        b = build_problem(p, s, x, W, ref, bank=bank)
+        first = build_problem(p, s, x, W, ref, bank=bank)
+        u_prev = rng.normal(size=(s.N, first.m)) * 20.0          # a previous plan: the stages differ
+        plan = (first.simulate(u_prev), u_prev)
+        a = build_problem(p, s, x, W, ref, bank=bank, stage=kernel.stage, zoh=kernel.zoh, previous_plan=plan)
+        b = build_problem(p, s, x, W, ref, bank=bank, previous_plan=plan)
+        assert a.info["time_invariant"] == (linearization == "paper")
         for f in ("A", "B", "Ed", "Dd", "Cphi", "x0", "x_ref", "u_lb", "u_ub", "P"):
             _close(getattr(a, f), getattr(b, f), f)
 
