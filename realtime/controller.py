@@ -4,8 +4,11 @@ Model card
 ----------
 One control step: linearize the vehicle at the measured state (and, in
 trajectory mode, along the previous plan), build the problem
-(:func:`vehicle.problem.build_problem`), condense it, update the persistent
-QP solver's values, solve warm-started from the shifted previous solution.
+(:func:`vehicle.problem.build_problem`, its first stage by the compiled
+:func:`realtime.kernel.stage`), condense it, and solve it: by the exact methods
+of :class:`realtime.backends.OSQPBackend` where they succeed, else by the
+persistent OSQP solver, its values updated and warm-started from the shifted
+previous solution (built only then).
 The applied command is W0 + U_0 (MODEL_NOTES 4).  When the solver does not
 return an optimal point the controller applies the shifted previous plan and
 says so; a plan that needs slack is returned and flagged.

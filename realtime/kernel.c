@@ -1,4 +1,8 @@
-/* Condensing and QP assembly of a time-invariant MPC horizon, compiled at first use.
+/* The realtime controller's compiled kernel, compiled at first use (realtime/kernel.py):
+ * condensing and QP assembly of a time-invariant horizon (below), the ZOH, one stage's linear
+ * model (latstab_stage), the unconstrained optimum and a dual active-set QP solver.
+ *
+ * Condensing and QP assembly of a time-invariant MPC horizon:
  *
  * The same arithmetic as realtime/qp.py build_qp on the output of
  * realtime/condense.py _condense_lti, for stages x_{k+1} = A x_k + B u_k + c_k

@@ -1,19 +1,26 @@
-"""The compiled condensing kernel: ``kernel.c`` built with the system C compiler at first use.
+"""The compiled kernel: ``kernel.c`` built with the system C compiler at first use.
 
 Model card
 ----------
-In the paper's linearization mode every stage has the same (A, B), so the
-condensed QP is block Toeplitz: its Hessian follows from the impulse
-responses Acl^l B in O(N^2 m^2 n) operations, and the whole assembly (free
-response, gradient, constant, constraint rows, bounds) is one pass of
-straight C loops.  Python's part shrinks to one foreign call.
+Four entry points, each one foreign call where numpy would make dozens:
+
+* :func:`stage`: the first stage's linear model at the measured state (slips, loads, the tire
+  law's linearization, the model assembled from the vehicle's cached
+  :class:`~vehicle.models.ModelStructure`, the ZOH, and the torque caps), the hook
+  :func:`vehicle.problem.build_problem` accepts; :func:`zoh` alone for the other stages'
+  models.
+* :func:`condense_lti`: in the paper's linearization mode every stage has the same (A, B), so
+  the condensed QP is block Toeplitz: its Hessian follows from the impulse responses Acl^l B
+  in O(N^2 m^2 n) operations, and the whole assembly (free response, gradient, constant,
+  constraint rows, bounds) is one pass of straight C loops.
+* :func:`unconstrained`: the QP's unconstrained optimum and whether it meets every row.
+* :func:`dual_qp`: the condensed QP by the dual active-set method of Goldfarb and Idnani.
 
 The shared library is compiled once per source version into the cache
 directory (``$LATSTAB_CACHE_DIR``, else ``$XDG_CACHE_HOME/latstab``, else
 ``~/.cache/latstab``) and loaded with ctypes.  Without a C compiler (or with
-``LATSTAB_KERNEL=0``) :func:`available` is false and :func:`realtime.qp.build_qp`
-takes the numpy path, which computes the same numbers (tests/realtime
-compare both to 1e-9 relative).
+``LATSTAB_KERNEL=0``) :func:`available` is false and the numpy paths compute the
+same numbers (tests/realtime compare them); the dual solver's steps then go to OSQP.
 """
 from __future__ import annotations
 
