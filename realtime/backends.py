@@ -87,9 +87,11 @@ class OSQPBackend:
     Steps 1-3 are exact (to rounding; step 2's point is returned only after the
     full QP's KKT conditions were checked) and leave OSQP untouched; most control
     steps end there.  OSQP takes over when the compiled kernel is missing or the
-    dual method stops short (iteration budget, degeneracy, a failed check).  For step 4, the QP without slacks (state constraints hard, a
-    third of the variables and half the dense rows, so a cheaper refactorization
-    and fewer ADMM iterations).  Its point is the optimum of the full
+    dual method stops short (iteration budget, degeneracy, a failed check).
+
+    Step 5 solves the QP without slacks (state constraints hard, a third of the
+    variables and half the dense rows, so a cheaper refactorization and fewer
+    ADMM iterations).  Its point is the optimum of the full
     exact-penalty QP, with zero slack, when it is optimal and every state
     constraint's multiplier is below that constraint's penalty rho (the
     slacks' optimality condition at s = 0).  Otherwise (infeasible, iteration
@@ -122,9 +124,8 @@ class OSQPBackend:
         each iteration and drops rows whose multipliers would change sign, so
         its iterates stay dual feasible and the first feasible one is the
         optimum.  On the lane change's reference jumps it takes 10 iterations
-        (0.2-0.3 ms) where OSQP took 75-125 (2-3 ms); in the EV's slack stretch
-        the full QP takes 1-4 iterations where OSQP stalled and qpOASES
-        needed 16 ms.  Without slack curvature (``slack_quadratic = 0``) the
+        (0.2-0.3 ms) where OSQP took 75-125 (2-3 ms); on the EV's constrained
+        steps it takes 1-4 where OSQP stalled and qpOASES needed 16 ms.  Without slack curvature (``slack_quadratic = 0``) the
         full QP is not strictly convex and only the slack-free attempt is made.
     dual_max_iter : int
         Iteration budget of each dual attempt (at most ``max_iter``; one

@@ -505,7 +505,7 @@ static int gi_solve(int n, int m, const double *C, const double *b, const double
                     int *act, double *u, int *iq_io, double *x, int max_iter, int *iters, double deadline) {
     int iq = *iq_io, status = 2, it = 0;
     double *d = malloc(sizeof(double) * (3 * (size_t)n + m + 1));
-    char *on = calloc((size_t)m, 1);
+    char *on = calloc((size_t)m + 1, 1);
     if (!d || !on) { free(d); free(on); return -1; }
     double *z = d + n, *r = z + n, *s = r + n + 1;
     double R_norm = 1.0;

@@ -460,7 +460,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         Ckap = np.stack([d.Cd_kappa for d in stages])
     x_ref = np.asarray(x_ref, float)
     if x_ref.shape == (n,):
-        x_ref = _repeat(x_ref, N)
+        x_ref = _repeat(x_ref.copy(), N)       # a copy: the caller's array may change after this step
     if x_ref.shape != (N, n) or not np.isfinite(x_ref).all():
         raise ValueError(f"x_ref must be finite with shape ({n},) or ({N}, {n}), got {x_ref.shape}")
     Q, R, P = st["Q"], st["R"], st["P"]
