@@ -101,3 +101,31 @@ def test_dual_answers_within_the_time_budget_or_hands_over():
     qp = build_qp(prob, K=stabilizing_gain(prob))
     L, _ = hessian_factor(qp)
     assert kernel.dual_qp(qp, L, soft=False, time_limit=1e-9)[0] == 7
+
+
+def test_dual_steps_of_a_closed_loop_match_qpoases():
+    """The lane change's first reference jump at N = 50: every step the dual solver takes, re-solved by qpOASES."""
+    import vehicle as V
+    from realtime import RealtimeMPC
+    from vehicle.problem import paper_settings
+    p = V.load_vehicle("dallara_av21")
+    plant = V.Plant(p, V.make_tire(p))
+    s = paper_settings(p, path_model=True)
+    x, W = plant.state_vector(u=50.0), np.zeros(8)
+    ref = lambda k: np.array([-3.0, 0, 0, 0, 0, 0])        # 3 m to the right, from the start
+    mpc = RealtimeMPC(p, s)
+    oracle = CasadiConicBackend("qpoases", tol=1e-12)
+    checked = 0
+    for k in range(20):
+        res = mpc.step(x, W, ref(k))
+        if res.solution.phase == "dual":
+            qp = build_qp(res.problem, K=mpc._K)
+            exact = oracle.solve(qp)
+            assert exact.status == "optimal"
+            assert res.solution.objective == pytest.approx(exact.objective, rel=1e-9)
+            span = res.problem.u_ub - res.problem.u_lb
+            assert np.max(np.abs(res.plan_u - exact.u) / span) < 1e-7
+            checked += 1
+        W = res.command
+        x = plant.step(x, W, s.dt)
+    assert checked >= 5                   # the jump rides the yaw-rate bound for several steps
