@@ -68,9 +68,7 @@ def _condensing(backend: str):
 
 def _configure(mpc, backend: str) -> None:
     if backend == "osqp-only":
-        b = mpc.backend
-        b.unconstrained_first = b.dual_active_set = b.active_set_guess = False
-        b.rescue = None
+        mpc.backend.only_osqp()
 
 
 def time_realtime(vehicle: str, N: int, backend: str, steps: int) -> dict:

@@ -114,6 +114,11 @@ def make_controller(kind: str, scenario):
         c = RealtimeController(p, s, backend="casadi-qpoases")
         c.name = kind
         return c
+    if kind == "realtime-osqp-only":
+        c = RealtimeController(p, s)
+        c.mpc.backend.only_osqp()
+        c.name = kind
+        return c
     if kind == "cftoc":
         return CFTOCController(p, s)
     if kind == "nmpc":

@@ -3,4 +3,6 @@
 #: Closed-loop controllers by name (:func:`comparison.controllers.make_controller`).
 #: ``realtime-qpoases`` is the realtime QP with CasADi's qpOASES instead of OSQP: an active-set
 #: solver, for the QPs where OSQP's ADMM does not converge (e.g. the EV at its slip limit).
-CONTROLLERS = ("realtime", "realtime-trajectory", "realtime-qpoases", "cftoc", "nmpc")
+#: ``realtime-osqp-only`` is the realtime controller with OSQP alone: no exact shortcuts (unconstrained
+#: optimum, dual and previous active set) and no qpOASES rescue, as the paper solved it.
+CONTROLLERS = ("realtime", "realtime-trajectory", "realtime-qpoases", "realtime-osqp-only", "cftoc", "nmpc")

@@ -203,6 +203,13 @@ class OSQPBackend:
         self._rescuer = None
         self._rescue_first = False
 
+    def only_osqp(self) -> "OSQPBackend":
+        """Switch off the exact shortcuts (unconstrained optimum, dual and previous active set) and
+        the qpOASES rescue: OSQP alone, as the paper used it (for comparisons)."""
+        self.unconstrained_first = self.dual_active_set = self.active_set_guess = False
+        self.rescue = None
+        return self
+
     def _soft_max_iter(self, max_iter: int) -> int:
         return min(int(max_iter), self.rescue_after) if self.rescue else int(max_iter)
 

@@ -217,3 +217,14 @@ def test_ev_asking_for_too_much_yaw_settles_on_the_rear_slip_bound():
     # dual active set now solves every one OSQP is not needed for, exactly
     assert (df.phase == "dual").sum() > 20
     assert not df["flags"].str.contains("rescued").any()
+
+
+def test_osqp_alone_drives_the_overtake_as_the_shipped_controller_does():
+    sc = load_scenario("dallara_overtake_nominal")
+    alone = run_closed_loop(sc, "realtime-osqp-only", steps=30)
+    shipped = run_closed_loop(sc, "realtime", steps=30)
+    assert set(alone.phase) <= {"hard", "soft"} and (alone.status == "optimal").all()
+    assert set(shipped.phase) <= {"unconstrained", "dual", "active-set"}     # no OSQP needed here
+    # OSQP at its 1e-7 tolerance and the exact methods: the same steering to well within a microradian
+    assert np.abs(alone.steer_fl - shipped.steer_fl).max() < 1e-6
+    assert np.abs(alone.y - shipped.y).max() < 1e-6
