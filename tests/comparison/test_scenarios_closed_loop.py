@@ -213,10 +213,13 @@ def test_ev_asking_for_too_much_yaw_settles_on_the_rear_slip_bound():
         v, Rw = df.u - s * df.r, p.R_w * df[f"omega_{w}"]
         assert ((Rw - v) / np.maximum(Rw, v)).abs().max() <= p.lambda_max, w
     assert m["worst_wheel_slip"] == 0.0 and m["max_wheel_slip"] <= p.lambda_max
-    # riding the bound: OSQP alone stalled on these QPs and qpOASES had to rescue them; the compiled
-    # dual active set now solves every one OSQP is not needed for, exactly
-    assert (df.phase == "dual").sum() > 20
-    assert not df["flags"].str.contains("rescued").any()
+    # riding the bound: OSQP alone stalls on these QPs; the compiled dual active set solves them
+    # exactly, and without the kernel qpOASES rescues them
+    from realtime import kernel
+    if kernel.available():
+        assert (df.phase == "dual").sum() > 20 and not df["flags"].str.contains("rescued").any()
+    else:
+        assert df["flags"].str.contains("rescued").any()
 
 
 def test_osqp_alone_drives_the_overtake_as_the_shipped_controller_does():
@@ -224,7 +227,9 @@ def test_osqp_alone_drives_the_overtake_as_the_shipped_controller_does():
     alone = run_closed_loop(sc, "realtime-osqp-only", steps=30)
     shipped = run_closed_loop(sc, "realtime", steps=30)
     assert set(alone.phase) <= {"hard", "soft"} and (alone.status == "optimal").all()
-    assert set(shipped.phase) <= {"unconstrained", "dual", "active-set"}     # no OSQP needed here
+    from realtime import kernel
+    if kernel.available():                                                    # no OSQP needed here
+        assert set(shipped.phase) <= {"unconstrained", "dual", "active-set"}
     # OSQP at its 1e-7 tolerance and the exact methods: the same steering to well within a microradian
     assert np.abs(alone.steer_fl - shipped.steer_fl).max() < 1e-6
     assert np.abs(alone.y - shipped.y).max() < 1e-6
