@@ -70,6 +70,12 @@ def test_all_backends_agree_on_first_input(case):
     prob = build_problem(p, s, x, W0, ref)
     sols = {b: solve_problem(prob, b, **({"eps_abs": 1e-9, "eps_rel": 1e-9} if b == "osqp" else {"tol": 1e-9}))
             for b in BACKENDS}
+    # the osqp backend answers from its exact methods where they succeed; OSQP itself is checked too
+    from realtime.backends import OSQPBackend
+    from realtime.qp import build_qp, stabilizing_gain
+    alone = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9).only_osqp().solve(build_qp(prob, K=stabilizing_gain(prob)))
+    assert alone.phase in ("hard", "soft")
+    sols["OSQP alone"] = alone
     span = prob.u_ub - prob.u_lb
     base = sols["osqp"]
     for name, sol in sols.items():
