@@ -70,7 +70,7 @@ class CFTOCController:
         t0 = time.perf_counter()
         prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, previous_plan=self._prev, **ref)
         sol = self.solver.solve(prob)
-        self._prev = (sol.x, sol.u) if sol.ok else None
+        self._prev = (sol.x, sol.u, prob.W0) if sol.ok else None
         u0 = sol.u[0] if sol.ok else np.zeros(prob.m)
         return ControlStep(command=prob.W0 + prob.G @ u0, status=sol.status, solve_time=sol.solve_time,
                            step_time=time.perf_counter() - t0, iterations=sol.iterations, problem=prob,

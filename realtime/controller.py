@@ -133,7 +133,7 @@ class RealtimeMPC:
              psi_ref: float = 0.0) -> StepResult:
         """One control step at the measured plant state; see :func:`vehicle.problem.build_problem`."""
         t0 = time.perf_counter()
-        prev_plan = None if self._prev is None else (self._prev.plan_x, self._prev.plan_u)
+        prev_plan = None if self._prev is None else (self._prev.plan_x, self._prev.plan_u, self._prev.problem.W0)
         problem = build_problem(self.params, self.settings, plant_x, W0, x_ref, tire=self.tire, bank=bank,
                                 kappa=kappa, y_ref=y_ref, psi_ref=psi_ref, previous_plan=prev_plan,
                                 zoh=kernel.zoh if kernel.enabled and kernel.available() else None,

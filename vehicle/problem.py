@@ -401,10 +401,15 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         Reference curvature [1/m] per stage (path model).
     y_ref, psi_ref : float
         Reference line offset [m] and heading [rad] for y / e_y, e_psi.
-    previous_plan : (X, u), optional
-        Previous step's predicted model states (N+1, n) and decisions (N, m);
-        required for ``linearization="trajectory"`` (the first step falls back
-        to the paper mode).
+    previous_plan : (X, u, W0_prev) or (X, u), optional
+        Previous step's predicted model states (N+1, n), its decisions (N, m) and
+        the actuation they were increments about (its W0); required for
+        ``linearization="trajectory"`` (the first step falls back to the paper
+        mode).  Stage j is linearized where the previous plan put stage j + 1:
+        at X[j + 1] and W0_prev + G u[j + 1].  Without W0_prev, u is taken as
+        increments about this step's W0.  A previous plan that left a
+        state-constraint band (it needed slack) is not linearized along: this
+        step falls back to the paper mode (``info["linearization"]`` says so).
     zoh : callable, optional
         Exact ZOH (A, dt) -> (Ad, Gam) replacing scipy's augmented expm (see
         :func:`vehicle.discretize.discretize`).
@@ -435,18 +440,27 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     op0, d0, caps = first
     stages = [d0] * N
     mode = settings.linearization
+    if mode == "trajectory" and previous_plan is not None and _needed_slack(st, previous_plan[0]):
+        # a plan that had to violate a state constraint predicts states the constraints exist to
+        # keep the car out of (on the EV: wheel speeds beyond the slip band, where the tire's slip
+        # stiffness is near zero); linearized there, the next plan is wilder still
+        mode = "paper (the previous plan needed slack)"
+        previous_plan = None
     if mode == "trajectory" and previous_plan is not None:
-        X_prev, u_prev = previous_plan
+        X_prev, u_prev = previous_plan[0], previous_plan[1]
+        # the previous plan's absolute actuation: its decisions are increments about its own W0
+        # (this step's W0 already holds its first increment)
+        W_prev = np.asarray(previous_plan[2], float) if len(previous_plan) > 2 else W0
         stages = [d0]
         for j in range(1, N):
             # stage j of this horizon is stage j+1 of the previous one
             jj = min(j + 1, N - 1)
             xs = plant_state_from_model(p, states, X_prev[min(j + 1, N)], u)
-            Wj = W0 + G @ u_prev[jj]
+            Wj = W_prev + G @ u_prev[jj]
             here = stage(p, settings, xs, Wj, tire, bank, None) if stage is not None else None
             stages.append((here or numpy_stage(p, settings, xs, Wj, tire, bank, None, zoh))[1])
     elif mode == "trajectory":
-        mode = "paper (first step of trajectory mode)"
+        mode = "paper (no previous plan)"
     time_invariant = len(stages) == N and all(d is d0 for d in stages)
     if time_invariant:  # read-only views: no copies on the realtime path
         A, B, Ed = _repeat(d0.Ad, N), _repeat(d0.Ed @ st["TG"], N), _repeat(d0.Ed, N)
@@ -492,6 +506,17 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         info={"linearization": mode, "speed": u, "tires": op0.tires,
               "time_invariant": time_invariant},
     )
+
+
+def _needed_slack(st: dict, X_prev) -> bool:
+    """Whether a previous plan's predicted states X_prev[1:] leave a state-constraint band by more
+    than 0.1 % of the bound's scale (the plan used slack; an iterative solver's tolerance is far
+    below that)."""
+    X = np.asarray(X_prev, float)[1:]
+    h = X @ st["H"].T
+    scale = np.maximum(np.maximum(np.abs(st["h_lb"]), np.abs(st["h_ub"])), 1e-12)
+    over = np.maximum(h - st["h_ub"], st["h_lb"] - h) / scale
+    return bool(over.size and over.max() > 1e-3)
 
 
 def slip_limit_torques(p: VehicleParams, tire, alpha, F_z) -> tuple[np.ndarray, np.ndarray]:

@@ -233,3 +233,17 @@ def test_osqp_alone_drives_the_overtake_as_the_shipped_controller_does():
     # OSQP at its 1e-7 tolerance and the exact methods: the same steering to well within a microradian
     assert np.abs(alone.steer_fl - shipped.steer_fl).max() < 1e-6
     assert np.abs(alone.y - shipped.y).max() < 1e-6
+
+
+def test_trajectory_linearization_settles_the_ev_as_the_paper_mode_does():
+    # the LTV mode once flip-flopped here: a first plan that needed slack (the wheels start 6 %
+    # slow) was linearized along, at wheel speeds beyond the slip band, and every plan after it was
+    # wilder; it now falls back to the paper mode for such a step
+    sc = load_scenario("ev_torque_vectoring")
+    ltv = run_closed_loop(sc, "realtime-trajectory", steps=40)
+    paper = run_closed_loop(sc, "realtime", steps=40)
+    assert (ltv.status == "optimal").all()
+    d = np.diff(ltv.r.iloc[-15:].to_numpy())
+    assert np.all(np.sign(d[1:]) == np.sign(d[:-1]))                 # settling, not flip-flopping
+    assert abs(ltv.r.iloc[-1] - paper.r.iloc[-1]) < 0.05 * abs(paper.r.iloc[-1])
+    assert ltv.cost.iloc[5:].max() < 10 * paper.cost.iloc[5:].max()

@@ -25,10 +25,12 @@ def _problem(name, linearization="paper", **changes):
     s = paper_settings(p, linearization=linearization, **changes)
     prob = build_problem(p, s, x, W0, ref, bank=0.1, kappa=np.linspace(0, 0.002, s.N))
     if linearization == "trajectory":  # give it a previous plan so the stages really differ
-        rng = np.random.default_rng(0)
-        u_prev = rng.normal(size=(s.N, prob.m)) * 0.01
+        # the first problem's optimum: a plan that keeps every state constraint (one that needed
+        # slack would not be linearized along)
+        u_prev = solve_problem(prob).u
         prob = build_problem(p, s, x, W0, ref, bank=0.1, kappa=np.linspace(0, 0.002, s.N),
                              previous_plan=(prob.simulate(u_prev), u_prev))
+        assert prob.info["linearization"] == "trajectory"
     return p, prob
 
 

@@ -80,16 +80,20 @@ def test_problems_built_with_and_without_the_stage_kernel_agree(linearization):
     s = paper_settings(p, linearization=linearization)
     rng = np.random.default_rng(3)
     ref = np.array([0, 0.3, 0, 0, *(4 * [25.0 / p.R_w])])
+    ltv = 0
     for x, W, bank in _states(p, plant, rng, 4):
         W[1::2] = 0.0
         first = build_problem(p, s, x, W, ref, bank=bank)
         u_prev = rng.normal(size=(s.N, first.m)) * 20.0          # a previous plan: the stages differ
-        plan = (first.simulate(u_prev), u_prev)
+        plan = (first.simulate(u_prev), u_prev, W)
         a = build_problem(p, s, x, W, ref, bank=bank, stage=kernel.stage, zoh=kernel.zoh, previous_plan=plan)
         b = build_problem(p, s, x, W, ref, bank=bank, previous_plan=plan)
-        assert a.info["time_invariant"] == (linearization == "paper")
+        assert a.info["linearization"] == b.info["linearization"]
+        assert a.info["time_invariant"] == (a.info["linearization"] != "trajectory")
+        ltv += a.info["linearization"] == "trajectory"
         for f in ("A", "B", "Ed", "Dd", "Cphi", "x0", "x_ref", "u_lb", "u_ub", "P"):
             _close(getattr(a, f), getattr(b, f), f)
+    assert ltv >= 1 or linearization == "paper"       # the LTV branch was exercised
 
 
 def test_the_stage_kernel_hands_back_what_it_does_not_know():

@@ -185,3 +185,60 @@ def test_constraint_margin_narrows_each_band_about_its_centre(ev):
     assert tight.constraint_names == base.constraint_names
     with pytest.raises(SettingsError, match="constraint_margin"):
         paper_settings(ev, constraint_margin=0.7)
+
+
+def _trajectory_case(p):
+    """A trajectory-mode problem's inputs: a state, the previous step's W0 and a feasible previous plan."""
+    from vehicle.problem import build_problem, paper_settings
+    plant = V.Plant(p, V.make_tire(p))
+    if p.model == "general_ev":
+        s = paper_settings(p, linearization="trajectory")
+        x = plant.state_vector(u=22.2, r=0.05, v_y=-0.1)
+        W_prev = np.array([20.0, 0, -20.0, 0, 120.0, 0, 80.0, 0])
+        ref = np.array([0, 0.1, 0, 0, *(4 * [22.2 / p.R_w])])
+        scale = 30.0
+    else:
+        s = paper_settings(p, linearization="trajectory", path_model=True, N=20)
+        x = plant.state_vector(u=50.0, y=0.3, r=0.01)
+        W_prev = np.zeros(8)
+        W_prev[1] = W_prev[3] = 0.002
+        ref = np.zeros(6)
+        scale = 0.0005
+    first = build_problem(p, s, x, W_prev, ref)
+    rng = np.random.default_rng(11)
+    u_prev = scale * rng.normal(size=(s.N, first.m))
+    return s, x, W_prev, ref, first, (first.simulate(u_prev), u_prev, W_prev)
+
+
+@pytest.mark.parametrize("name", ["general_ev", "dallara_av21"])
+def test_trajectory_stages_are_linearized_where_the_previous_plan_put_them(name):
+    from vehicle.problem import build_problem, plant_state_from_model
+    p = V.load_vehicle(name)
+    s, x, W_prev, ref, first, plan = _trajectory_case(p)
+    X, u_prev, _ = plan
+    W0 = W_prev + first.G @ u_prev[0]                 # the closed loop applied the first increment
+    prob = build_problem(p, s, x, W0, ref, previous_plan=plan)
+    assert prob.info["linearization"] == "trajectory" and not prob.info["time_invariant"]
+    tire = V.make_tire(p)
+    for j in range(1, s.N):
+        # by definition: stage j of this horizon is stage j + 1 of the previous plan, at its predicted
+        # state and at the absolute actuation it planned there (about its own W0, not this step's)
+        k = min(j + 1, s.N - 1)
+        xs = plant_state_from_model(p, prob.states, X[min(j + 1, s.N)], x[V.plant_states(p).index("u")])
+        op = V.operating_point(p, xs, W_prev + first.G @ u_prev[k], tire)
+        d = V.discretize(V.linear_model(p, op, actuators=s.actuators, path=s.path_model), s.dt)
+        assert np.allclose(prob.A[j], d.Ad, rtol=1e-9, atol=1e-12), j
+        assert np.allclose(prob.Dd[j], d.Dd, rtol=1e-9, atol=1e-9), j
+
+
+def test_a_previous_plan_that_needed_slack_is_not_linearized_along():
+    from vehicle.problem import build_problem
+    p = V.load_vehicle("general_ev")
+    s, x, W_prev, ref, first, (X, u_prev, _) = _trajectory_case(p)
+    bad = X.copy()
+    w = first.states.index("omega_rl")
+    bad[3, w] = first.h_ub[first.constraint_names.index("wheel_speed_rl")] * 1.01   # beyond the slip band
+    prob = build_problem(p, s, x, W_prev, ref, previous_plan=(bad, u_prev, W_prev))
+    assert prob.info["linearization"] == "paper (the previous plan needed slack)" and prob.info["time_invariant"]
+    ok = build_problem(p, s, x, W_prev, ref, previous_plan=(X, u_prev, W_prev))
+    assert ok.info["linearization"] == "trajectory"
