@@ -179,7 +179,8 @@ def run(args) -> int:
                                   "reference_iterations"]], f"\n{name}: the three least-agreeing steps", 3))
         print(f"wrote {', '.join(str(p) for p in paths)} and {out / 'crosscheck.csv'}")
     table = pd.concat(summaries)
-    print(format_frame(table, "\nrealtime (OSQP, condensed) vs reference (Pyomo CFTOC, Ipopt) on identical problems", 3))
+    print(format_frame(table, "\nrealtime (condensed QP: exact methods, else OSQP) vs reference (Pyomo CFTOC, Ipopt) "
+                              "on identical problems", 3))
     print(f"tolerances: max |du|/range <= {DU_TOL:g}, relative cost gap <= {COST_TOL:g}; "
           f"OSQP eps {args.realtime_tol:g} (polished), Ipopt tol 1e-8")
     bad = table[~table.agree]
