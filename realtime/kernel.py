@@ -260,24 +260,26 @@ def stage(p, settings, plant_x, W0, tire, bank: float = 0.0, x0=None):
 def _vehicle_types():
     from vehicle.discretize import DiscreteModel
     from vehicle.models import LinearModel, OperatingPoint, actuator_matrix
+    from vehicle.records import build_frozen
     from vehicle.tires import TireLinearization
-    return DiscreteModel, LinearModel, OperatingPoint, actuator_matrix, TireLinearization
+    return DiscreteModel, LinearModel, OperatingPoint, actuator_matrix, TireLinearization, build_frozen
 
 
 def _stage_result(p, settings, struct, u, W0, dp, wheels, out, cuts, caps):
-    DiscreteModel, LinearModel, OperatingPoint, actuator_matrix, TireLinearization = _vehicle_types()
+    DiscreteModel, LinearModel, OperatingPoint, actuator_matrix, TireLinearization, build = _vehicle_types()
     n = len(struct.states)
-    Ad, Ed, Dd, Cdp, Cdk, A, E, D, tv, cv = (out[c] for c in cuts)
-    tv = tv.reshape(7, 4)
-    op = OperatingPoint(speed=u, actuation=W0, tires=TireLinearization(*tv), yaw_rate=float(dp[2]),
-                        omega=dp[5:9].copy() if wheels else np.full(4, u / p.R_w))
+    Ad, Ed, Dd, Cdp, Cdk, A, E, D, tv, cv = [out[c] for c in cuts]
+    tires = build(TireLinearization, alpha=tv[0:4], sigma=tv[4:8], F_z=tv[8:12], F_x=tv[12:16], F_y=tv[16:20],
+                  c_alpha=tv[20:24], c_sigma=tv[24:28])
+    op = build(OperatingPoint, speed=u, actuation=W0, tires=tires, yaw_rate=float(dp[2]),
+               omega=dp[5:9].copy() if wheels else np.full(4, u / p.R_w))
     T_w = actuator_matrix(settings.actuators)
     E, Ed = E.reshape(n, 8), Ed.reshape(n, 8)
-    model = LinearModel(kind=struct.kind, variant=settings.variant, states=struct.states, inputs=_actuators(),
-                        A=A.reshape(n, n), E=E, B=E @ T_w, D=D, C_phi=struct.C_phi, C_kappa=struct.C_kappa,
-                        T_w=T_w, speed=u)
-    d = DiscreteModel(model=model, dt=float(settings.dt), method="zoh", Ad=Ad.reshape(n, n), Ed=Ed, Bd=Ed @ T_w,
-                      Dd=Dd, Cd_phi=Cdp, Cd_kappa=Cdk)
+    model = build(LinearModel, kind=struct.kind, variant=settings.variant, states=struct.states, inputs=_actuators(),
+                  A=A.reshape(n, n), E=E, B=E @ T_w, D=D, C_phi=struct.C_phi, C_kappa=struct.C_kappa, T_w=T_w,
+                  speed=u)
+    d = build(DiscreteModel, model=model, dt=float(settings.dt), method="zoh", Ad=Ad.reshape(n, n), Ed=Ed,
+              Bd=Ed @ T_w, Dd=Dd, Cd_phi=Cdp, Cd_kappa=Cdk)
     return op, d, ((cv[:4], cv[4:8], cv[8:]) if caps else None)
 
 

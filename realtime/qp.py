@@ -307,25 +307,33 @@ def build_qp(problem, condensed: Condensed | None = None, K: np.ndarray | None =
 
 
 @lru_cache(maxsize=32)
-def _kernel_layout(N: int, n: int, m: int, c: int):
-    """Offsets (in doubles) of the kernel's inputs and outputs in one buffer each, and the fixed output parts."""
+def _kernel_layout(N: int, n: int, m: int, c: int) -> dict:
+    """Where the kernel's inputs and outputs sit in one buffer each (slices, and byte offsets in the
+    order latstab_condense_lti takes them), and the fixed output parts (template)."""
     nu, nc = N * m, N * c
     ins = (("A", n * n), ("B", n * m), ("K", m * n), ("aff", N * n), ("x0", n), ("xref", N * n), ("Q", n * n),
            ("P", n * n), ("R", m * m), ("H", c * n), ("hlb", c), ("hub", c), ("ulb", m), ("uub", m))
     outs = (("Hvv", nu * nu), ("Tv", nu * nu), ("HSu", nc * nu), ("e", N * n), ("t", N * m), ("const", 1),
             ("g", nu + nc), ("lo", nu + 3 * nc), ("hi", nu + 3 * nc))
+
     def offsets(items):
         out, at = {}, 0
         for name, size in items:
-            out[name] = (at, at + size)
+            out[name] = slice(at, at + size)
             at += size
         return out, at
     (i_off, i_size), (o_off, o_size) = offsets(ins), offsets(outs)
     template = np.zeros(o_size)     # the parts the kernel does not write: slack rows, one-sided infinities
-    template[o_off["lo"][0] + nu:][:nc] = -INF
-    template[o_off["hi"][0] + nu + nc:][:2 * nc] = INF
+    template[o_off["lo"].start + nu:][:nc] = -INF
+    template[o_off["hi"].start + nu + nc:][:2 * nc] = INF
     template.setflags(write=False)
-    return i_off, i_size, o_off, template
+    in_order = ("A", "B", "K", "aff", "x0", "xref", "Q", "P", "R", "H", "hlb", "hub", "ulb", "uub")
+    # outputs: Hvv, gv, Tv, HSu, e, t, ulo, uhi, hlo (lower state rows), hhi (upper state rows), constant
+    out_starts = (o_off["Hvv"].start, o_off["g"].start, o_off["Tv"].start, o_off["HSu"].start, o_off["e"].start,
+                  o_off["t"].start, o_off["lo"].start, o_off["hi"].start, o_off["lo"].start + nu + nc,
+                  o_off["hi"].start + nu, o_off["const"].start)
+    return {"in": i_off, "in_size": i_size, "out": o_off, "out_size": o_size, "template": template, "nu": nu,
+            "in_bytes": tuple(8 * i_off[k].start for k in in_order), "out_bytes": tuple(8 * s for s in out_starts)}
 
 
 def _build_qp_kernel(problem, K) -> CondensedQP:
@@ -338,60 +346,60 @@ def _build_qp_kernel(problem, K) -> CondensedQP:
     c = len(problem.constraint_names)
     st = structure(N, m, c)
     nu, nc = N * m, N * c
-    i_off, i_size, o_off, template = _kernel_layout(N, n, m, c)
-    buf = _packed_constants(problem, i_off, i_size).copy()
-    put = lambda name, value: buf.__setitem__(slice(*i_off[name]), np.ravel(value))
-    put("A", problem.A[0])
-    put("B", problem.B[0])
-    if K is None:
-        buf[slice(*i_off["K"])] = 0.0
-    else:
-        put("K", K)
+    lay = _kernel_layout(N, n, m, c)
+    i_off, o_off = lay["in"], lay["out"]
+    buf, template, Hss = _packed_constants(problem, lay)
+    buf = buf.copy()
+    for name, value in (("A", problem.A[0]), ("B", problem.B[0]), ("x0", problem.x0), ("xref", problem.x_ref),
+                        ("ulb", problem.u_lb), ("uub", problem.u_ub)):
+        buf[i_off[name]] = value.ravel()
+    if K is not None:
+        buf[i_off["K"]] = K.ravel()
     base = problem.Ed[0] @ problem.W0 + problem.Dd[0] + problem.Cphi[0] * problem.bank
-    buf[slice(*i_off["aff"])].reshape(N, n)[:] = base + np.multiply.outer(problem.kappa, problem.Ckap[0])
-    for name, value in (("x0", problem.x0), ("xref", problem.x_ref), ("ulb", problem.u_lb), ("uub", problem.u_ub)):
-        put(name, value)
+    buf[i_off["aff"]].reshape(N, n)[:] = base + np.multiply.outer(problem.kappa, problem.Ckap[0])
     out = template.copy()
-    g = out[slice(*o_off["g"])]
-    g[nu:].reshape(N, c)[:] = problem.rho
     pi, po = buf.ctypes.data, out.ctypes.data
-    at = lambda off, name, shift=0: off + 8 * (i_off[name][0] if off == pi else o_off[name][0] + shift)
-    kernel.condense_lti(
-        N, n, m, c,
-        tuple(at(pi, k) for k in ("A", "B", "K", "aff", "x0", "xref", "Q", "P", "R", "H", "hlb", "hub", "ulb", "uub")),
-        (at(po, "Hvv"), at(po, "g"), at(po, "Tv"), at(po, "HSu"), at(po, "e"), at(po, "t"), at(po, "lo"),
-         at(po, "hi"), at(po, "lo", nu + nc), at(po, "hi", nu), at(po, "const")))
-    view = lambda name, *shape: out[slice(*o_off[name])].reshape(*shape) if shape else out[slice(*o_off[name])]
-    Hss = 2 * np.tile(problem.rho_quadratic, N) if problem.rho_quadratic is not None else np.zeros(nc)
-    return CondensedQP(st, view("Hvv", nu, nu), Hss, g, view("Tv", nu, nu), view("HSu", nc, nu), view("lo"),
-                       view("hi"), float(out[o_off["const"][0]]), None, view("e"), view("t"), source=(problem, K))
+    kernel.condense_lti(N, n, m, c, tuple(pi + b for b in lay["in_bytes"]), tuple(po + b for b in lay["out_bytes"]))
+    return CondensedQP(st, out[o_off["Hvv"]].reshape(nu, nu), Hss, out[o_off["g"]], out[o_off["Tv"]].reshape(nu, nu),
+                       out[o_off["HSu"]].reshape(nc, nu), out[o_off["lo"]], out[o_off["hi"]],
+                       float(out[o_off["const"]][0]), None, out[o_off["e"]], out[o_off["t"]], source=(problem, K))
 
 
 _PACKED: dict = {}
 
 
-def _packed_constants(problem, i_off, i_size) -> np.ndarray:
-    """The kernel's input buffer with the weights and constraint rows filled in (read-only).
+def _packed_constants(problem, lay) -> tuple:
+    """(input buffer, output template, Hss) with the weights, constraint rows and slack prices filled
+    in (read-only).
 
     They are the same read-only arrays from step to step (vehicle.problem caches them per
     settings and speed), so they are packed once per set of arrays, recognized by
     identity; writable arrays (which could change in place) are packed every time.
     """
-    arrays = (problem.Q, problem.P, problem.R, problem.H, problem.h_lb, problem.h_ub)
-    cacheable = not any(a.flags.writeable for a in arrays)
-    key = (i_size,) + tuple(id(a) for a in arrays)
+    arrays = (problem.Q, problem.P, problem.R, problem.H, problem.h_lb, problem.h_ub, problem.rho,
+              problem.rho_quadratic)
+    cacheable = not any(a is not None and a.flags.writeable for a in arrays)
+    key = (lay["in_size"], lay["out_size"], problem.N) + tuple(id(a) for a in arrays)
     hit = _PACKED.get(key)
     if hit is not None and all(a is b for a, b in zip(hit[0], arrays)):
         return hit[1]
-    buf = np.zeros(i_size)
+    N = problem.N
+    buf = np.zeros(lay["in_size"])
     for name, value in zip(("Q", "P", "R", "H", "hlb", "hub"), arrays):
-        buf[slice(*i_off[name])] = np.ravel(value)
-    buf.setflags(write=False)
+        buf[lay["in"][name]] = np.ravel(value)
+    template = lay["template"].copy()
+    nu = lay["nu"]
+    template[lay["out"]["g"]][nu:].reshape(N, -1)[:] = problem.rho
+    Hss = (2 * np.tile(problem.rho_quadratic, N) if problem.rho_quadratic is not None
+           else np.zeros(N * len(problem.rho)))
+    for a in (buf, template, Hss):
+        a.setflags(write=False)
+    packed = (buf, template, Hss)
     if cacheable:
         if len(_PACKED) > 64:
             _PACKED.clear()
-        _PACKED[key] = (arrays, buf)      # holding the arrays keeps their ids from being reused
-    return buf
+        _PACKED[key] = (arrays, packed)   # holding the arrays keeps their ids from being reused
+    return packed
 
 
 def _diag_or_none(M: np.ndarray):

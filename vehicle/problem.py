@@ -34,6 +34,7 @@ from .models import (VARIANTS, ACTUATOR_CONFIGS, actuator_matrix, linear_model, 
 from .models import vhs
 from .params import VehicleParams
 from .plant import plant_states
+from .records import build_frozen
 
 LINEARIZATIONS = ("paper", "trajectory")
 CONSTRAINTS = ("rear_slip", "yaw_rate", "rollover", "wheel_speed")
@@ -498,8 +499,8 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         i = int(np.argmax(lo > hi))
         raise SettingsError(f"input bounds of {decisions[i]} are empty: [{lo[i]:.6g}, {hi[i]:.6g}] about W0")
     kappa = np.full(N, float(kappa)) if np.ndim(kappa) == 0 else np.broadcast_to(np.asarray(kappa, float), (N,)).copy()
-    return MPCProblem(
-        states=states, decisions=decisions, constraint_names=st["names"], N=N, dt=settings.dt,
+    return build_frozen(
+        MPCProblem, states=states, decisions=decisions, constraint_names=st["names"], N=N, dt=settings.dt,
         A=A, B=B, Ed=Ed, Dd=Dd, Cphi=Cphi, Ckap=Ckap, x0=x0, x_ref=x_ref, Q=Q, R=R, P=P,
         u_lb=lo, u_ub=hi, H=st["H"], h_lb=st["h_lb"], h_ub=st["h_ub"], rho=st["rho"], G=G, W0=W0,
         bank=float(bank), kappa=kappa, rho_quadratic=st["rho_quadratic"],
