@@ -18,4 +18,10 @@ TOL = {
     # first move vs LQR gain, absolute in input units (N m, rad) for moves below 1:
     # OSQP at eps 1e-11, plus DARE round-off
     "lqr": 1e-8,
+    # compiled kernel vs the numpy path: the same arithmetic summed in another order, a few ulps
+    # times the dimensions (the stage model's ZOH squares up to 8 times)
+    "compiled": 1e-11,
+    # two exact QP methods (dual active set, qpOASES at 1e-12): relative objective gap, and the
+    # KKT residual relative to the gradient's scale; round-off of dense factorizations
+    "exact_qp": 1e-9,
 }

@@ -12,6 +12,7 @@ from realtime.activeset import hessian_factor
 from realtime.backends import CasadiConicBackend, OSQPBackend
 from realtime.qp import CondensedQP, build_qp, stabilizing_gain, structure
 from tests.realtime.test_controller import _active_yaw_problem, _dallara_case
+from tests.tolerances import TOL
 from vehicle.problem import build_problem
 
 pytestmark = pytest.mark.skipif(not kernel.available(), reason=f"no compiled kernel: {kernel.status}")
@@ -53,16 +54,16 @@ def test_dual_solves_random_condensed_qps_as_qpoases_does(seed):
     # the full exact-penalty QP is strictly convex and always feasible: solved, every time
     rc, z, y, info = kernel.dual_qp(qp, L, soft=True)
     assert rc == 0, kernel.DUAL_STATUS[rc]
-    assert abs(qp.objective(z) - oracle.objective) <= 1e-9 * scale
-    assert np.allclose(z, oracle.z, atol=1e-7)
-    assert _kkt(qp, z, y) < 1e-9
+    assert abs(qp.objective(z) - oracle.objective) <= TOL["exact_qp"] * scale
+    assert np.allclose(z, oracle.z, atol=1e-7)   # a point is pinned to about the square root of that
+    assert _kkt(qp, z, y) < TOL["exact_qp"]
     # the slack-free QP: optimal only where no slack pays, infeasible only where slack is needed
     rc, z, y, info = kernel.dual_qp(qp, L, soft=False)
     assert rc in (0, 1, 5), kernel.DUAL_STATUS[rc]
     if rc == 0:
         assert np.all(z[qp.Hvv.shape[0]:] == 0)
-        assert abs(qp.objective(z) - oracle.objective) <= 1e-9 * scale
-        assert _kkt(qp, z, y) < 1e-9
+        assert abs(qp.objective(z) - oracle.objective) <= TOL["exact_qp"] * scale
+        assert _kkt(qp, z, y) < TOL["exact_qp"]
     else:
         assert oracle.slack.max() > 0          # either way the optimum violates something
 
@@ -88,9 +89,9 @@ def test_backend_takes_the_dual_path_on_mpc_qps(case):
     assert sol.phase == "dual" and sol.status == "optimal"
     assert backend.last_dual[-1][0] == 0
     assert [rc for rc, _ in backend.last_dual] == ([0] if case == "active" else [1, 0])
-    assert sol.objective == pytest.approx(oracle.objective, rel=1e-10)
+    assert sol.objective == pytest.approx(oracle.objective, rel=TOL["exact_qp"])
     assert np.allclose(sol.u, oracle.u, atol=1e-8)
-    assert _kkt(qp, sol.z, sol.y) < 1e-9
+    assert _kkt(qp, sol.z, sol.y) < TOL["exact_qp"]
     if case == "infeasible":
         assert sol.slack.max() > 0.05 and backend.solve(qp).phase == "dual"   # slack: full QP first
         assert [rc for rc, _ in backend.last_dual] == [0]
@@ -122,7 +123,7 @@ def test_dual_steps_of_a_closed_loop_match_qpoases():
             qp = build_qp(res.problem, K=mpc._K)
             exact = oracle.solve(qp)
             assert exact.status == "optimal"
-            assert res.solution.objective == pytest.approx(exact.objective, rel=1e-9)
+            assert res.solution.objective == pytest.approx(exact.objective, rel=TOL["exact_qp"])
             span = res.problem.u_ub - res.problem.u_lb
             assert np.max(np.abs(res.plan_u - exact.u) / span) < 1e-7
             checked += 1

@@ -11,6 +11,7 @@ import pytest
 import vehicle as V
 from realtime import kernel
 from vehicle.models import model_state, model_structure
+from tests.tolerances import TOL
 from vehicle.problem import build_problem, numpy_stage, paper_settings
 
 pytestmark = pytest.mark.skipif(not kernel.available(), reason=f"no compiled kernel: {kernel.status}")
@@ -40,7 +41,7 @@ def _close(a, b, what):
     a, b = np.asarray(a, float), np.asarray(b, float)
     assert a.shape == b.shape, what
     scale = max(1.0, float(np.abs(b).max(initial=0.0)))
-    assert np.allclose(a, b, rtol=1e-11, atol=1e-11 * scale), (what, np.abs(a - b).max())
+    assert np.allclose(a, b, rtol=TOL["compiled"], atol=TOL["compiled"] * scale), (what, np.abs(a - b).max())
 
 
 @pytest.mark.parametrize("tire_model", TIRES)
