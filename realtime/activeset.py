@@ -55,8 +55,8 @@ def solve_unconstrained(qp: CondensedQP) -> QPSolution | None:
     nu, nc = st.N * st.m, st.N * st.c
     if kernel.enabled and kernel.available():     # the same steps in one compiled call
         rc, L, v, u, obj = kernel.unconstrained(qp)
-        if getattr(qp, "_hvv_factor", None) is None:
-            qp._hvv_factor = (L, 0) if rc >= 0 else None
+        if qp.hvv_factor is None and rc >= 0:
+            qp.hvv_factor = (L, 0)
         if rc != 0:
             return None
         return _unconstrained_solution(qp, np.concatenate([v, np.zeros(nc)]), u.reshape(st.N, st.m), obj, t0)
@@ -89,12 +89,10 @@ def _unconstrained_solution(qp, z, u, objective, t0) -> QPSolution:
 
 def hessian_factor(qp: CondensedQP):
     """(Cholesky factor of Hvv, LAPACK info), computed once per QP and kept on it."""
-    cached = getattr(qp, "_hvv_factor", None)
-    if cached is None:
+    if qp.hvv_factor is None:
         potrf, _ = _lapack()
-        cached = potrf(qp.Hvv, lower=1)
-        qp._hvv_factor = cached
-    return cached
+        qp.hvv_factor = potrf(qp.Hvv, lower=1)
+    return qp.hvv_factor
 
 
 def working_set(qp: CondensedQP, z: np.ndarray, rtol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:

@@ -281,9 +281,7 @@ class OSQPBackend:
             if sol is None:
                 sol = activeset.solve_working_set(qp, ws, self.CERT_MARGIN)
             if sol is not None:
-                self._needs_slack = bool(sol.slack.max(initial=0.0) > self.SLACK_USED)
-                if not self._needs_slack:
-                    self._rescue_first = False
+                self._note_slack(sol.slack)
                 return sol
         if warm is not None:
             warm_x, warm_y = warm()
@@ -328,9 +326,9 @@ class OSQPBackend:
         if info != 0:
             return None
         tried = []
+        budget = min(self.dual_max_iter, int(self.settings["max_iter"]))
+        limit = self.settings["time_limit"]
         for soft in ((True,) if self._needs_slack else (False, True)):
-            budget = min(self.dual_max_iter, int(self.settings["max_iter"]))
-            limit = self.settings["time_limit"]
             left = None if limit >= 1e9 else max(limit - (time.perf_counter() - t0), 1e-9)
             rc, z, y, out = kernel.dual_qp(qp, L, soft, max_iter=budget, margin=self.CERT_MARGIN, time_limit=left)
             tried.append((rc, int(out[0])))
@@ -343,14 +341,19 @@ class OSQPBackend:
         if rc != 0:
             return None
         u, s = unpack(qp, z)
-        self._needs_slack = bool(s.max(initial=0.0) > self.SLACK_USED)
-        if not self._needs_slack:
-            self._rescue_first = False
+        self._note_slack(s)
         iters = sum(it for _, it in tried)
         return QPSolution(u=u, slack=s, status="optimal",
                           raw_status=f"dual active set ({'full QP' if soft else 'slack-free QP'}), KKT checked",
                           iterations=iters, solve_time=time.perf_counter() - t0, objective=qp.objective(z), z=z,
                           y=y, phase="dual")
+
+    def _note_slack(self, slack: np.ndarray) -> None:
+        """After an exact solve: the full QP goes first while plans need slack, and the rescue
+        stops going first once one needs none."""
+        self._needs_slack = bool(slack.max(initial=0.0) > self.SLACK_USED)
+        if not self._needs_slack:
+            self._rescue_first = False
 
     def _may_rescue(self, spent_time: float) -> bool:
         """The rescue spends what is left of the budget: only with iterations beyond
@@ -538,8 +541,12 @@ class CasadiConicBackend:
                              "res_g_max": tol, "res_b_max": tol, "res_d_max": tol, "res_m_max": tol}
         return base
 
-    def solve(self, qp: CondensedQP, warm_x: np.ndarray | None = None, warm_y: np.ndarray | None = None) -> QPSolution:
+    def solve(self, qp: CondensedQP, warm_x: np.ndarray | None = None, warm_y: np.ndarray | None = None,
+              warm=None) -> QPSolution:
+        """Solve ``qp`` (``warm``: a callable returning (warm_x, warm_y), as for :class:`OSQPBackend`)."""
         import casadi as ca
+        if warm is not None:
+            warm_x, warm_y = warm()
         st = qp.structure
         if self._solver is None or self._structure is not st:
             Hs = _sym_sparsity(st)

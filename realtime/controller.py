@@ -24,7 +24,7 @@ from vehicle.problem import MPCProblem, MPCSettings, build_problem
 from vehicle.tires import make_tire
 
 from . import kernel
-from .backends import OSQPBackend, make_backend
+from .backends import make_backend
 from .qp import QPSolution, build_qp, shift_duals, stabilizing_gain, to_decisions
 
 #: Slack above this (physical units, relative to the bound) counts as used.
@@ -154,10 +154,7 @@ class RealtimeMPC:
             s_w = np.vstack([prev.slack[1:], prev.slack[-1:]])
             x_w = np.concatenate([to_decisions(qp, u_w), s_w.ravel()])
             return x_w, (shift_duals(qp.structure, sol.y) if sol.y is not None else None)
-        if isinstance(self.backend, OSQPBackend):
-            sol = self.backend.solve(qp, warm=warm)
-        else:
-            sol = self.backend.solve(qp, *warm())
+        sol = self.backend.solve(qp, warm=warm)
         t3 = time.perf_counter()
         flags = ["rescued"] if sol.phase == "rescue" else []
         if sol.status == "optimal" or sol.status == "inaccurate":

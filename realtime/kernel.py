@@ -238,10 +238,10 @@ def stage(p, settings, plant_x, W0, tire, bank: float = 0.0, x0=None):
     dp0, kind, index = consts
     x = np.asarray(plant_x, dtype=float)
     u = float(x[index[0]])
-    struct = _model_structure()(p, u, settings.variant, settings.path_model)
-    iopt, iopt_caps, size, cuts, addr = _stage_options(struct, kind, index.size > 5)
-    dp = dp0.copy()
+    struct = _vehicle().model_structure(p, u, settings.variant, settings.path_model)
     wheels = index.size > 5
+    iopt, iopt_caps, size, cuts, addr = _stage_options(struct, kind, wheels)
+    dp = dp0.copy()
     dp[:index.size] = x[index]
     W0 = np.asarray(W0, dtype=float)
     dp[9:17] = W0
@@ -257,42 +257,35 @@ def stage(p, settings, plant_x, W0, tire, bank: float = 0.0, x0=None):
 
 
 @lru_cache(maxsize=1)
-def _vehicle_types():
+def _vehicle():
+    """What the stage kernel takes from vehicle/, imported on first use."""
+    from types import SimpleNamespace
     from vehicle.discretize import DiscreteModel
-    from vehicle.models import LinearModel, OperatingPoint, actuator_matrix
+    from vehicle.geometry import ACTUATORS
+    from vehicle.models import LinearModel, OperatingPoint, actuator_matrix, model_structure
     from vehicle.records import build_frozen
     from vehicle.tires import TireLinearization
-    return DiscreteModel, LinearModel, OperatingPoint, actuator_matrix, TireLinearization, build_frozen
+    return SimpleNamespace(DiscreteModel=DiscreteModel, LinearModel=LinearModel, OperatingPoint=OperatingPoint,
+                           TireLinearization=TireLinearization, actuator_matrix=actuator_matrix,
+                           model_structure=model_structure, build=build_frozen, ACTUATORS=ACTUATORS)
 
 
 def _stage_result(p, settings, struct, u, W0, dp, wheels, out, cuts, caps):
-    DiscreteModel, LinearModel, OperatingPoint, actuator_matrix, TireLinearization, build = _vehicle_types()
+    V = _vehicle()
     n = len(struct.states)
     Ad, Ed, Dd, Cdp, Cdk, A, E, D, tv, cv = [out[c] for c in cuts]
-    tires = build(TireLinearization, alpha=tv[0:4], sigma=tv[4:8], F_z=tv[8:12], F_x=tv[12:16], F_y=tv[16:20],
-                  c_alpha=tv[20:24], c_sigma=tv[24:28])
-    op = build(OperatingPoint, speed=u, actuation=W0, tires=tires, yaw_rate=float(dp[2]),
-               omega=dp[5:9].copy() if wheels else np.full(4, u / p.R_w))
-    T_w = actuator_matrix(settings.actuators)
+    tires = V.build(V.TireLinearization, alpha=tv[0:4], sigma=tv[4:8], F_z=tv[8:12], F_x=tv[12:16],
+                    F_y=tv[16:20], c_alpha=tv[20:24], c_sigma=tv[24:28])
+    op = V.build(V.OperatingPoint, speed=u, actuation=W0, tires=tires, yaw_rate=float(dp[2]),
+                 omega=dp[5:9].copy() if wheels else np.full(4, u / p.R_w))
+    T_w = V.actuator_matrix(settings.actuators)
     E, Ed = E.reshape(n, 8), Ed.reshape(n, 8)
-    model = build(LinearModel, kind=struct.kind, variant=settings.variant, states=struct.states, inputs=_actuators(),
-                  A=A.reshape(n, n), E=E, B=E @ T_w, D=D, C_phi=struct.C_phi, C_kappa=struct.C_kappa, T_w=T_w,
-                  speed=u)
-    d = build(DiscreteModel, model=model, dt=float(settings.dt), method="zoh", Ad=Ad.reshape(n, n), Ed=Ed,
-              Bd=Ed @ T_w, Dd=Dd, Cd_phi=Cdp, Cd_kappa=Cdk)
+    model = V.build(V.LinearModel, kind=struct.kind, variant=settings.variant, states=struct.states,
+                    inputs=V.ACTUATORS, A=A.reshape(n, n), E=E, B=E @ T_w, D=D, C_phi=struct.C_phi,
+                    C_kappa=struct.C_kappa, T_w=T_w, speed=u)
+    d = V.build(V.DiscreteModel, model=model, dt=float(settings.dt), method="zoh", Ad=Ad.reshape(n, n), Ed=Ed,
+                Bd=Ed @ T_w, Dd=Dd, Cd_phi=Cdp, Cd_kappa=Cdk)
     return op, d, ((cv[:4], cv[4:8], cv[8:]) if caps else None)
-
-
-@lru_cache(maxsize=1)
-def _model_structure():
-    from vehicle.models import model_structure
-    return model_structure
-
-
-@lru_cache(maxsize=1)
-def _actuators():
-    from vehicle.geometry import ACTUATORS
-    return ACTUATORS
 
 
 # --- the condensed QP by the dual active-set method (latstab_mpc_dual) ---------------------

@@ -161,6 +161,8 @@ class CondensedQP:
     free: np.ndarray        # free response e (N n)
     free_u: np.ndarray      # free input response t (N m)
     source: tuple = field(default=None, repr=False)   # (problem, K) for the lazy ``condensed``
+    #: (Cholesky factor of Hvv, LAPACK info), once computed (realtime.activeset.hessian_factor)
+    hvv_factor: tuple = field(default=None, repr=False)
 
     @property
     def condensed(self) -> Condensed:

@@ -434,11 +434,12 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     st = _static(p, settings, states, u)
     decisions, G = st["decisions"], st["G"]
     x0 = model_state(p, plant_x, struct, y_ref=y_ref, psi_ref=psi_ref)
-    caps_x0 = x0 if st["slip_caps"] else None
-    first = stage(p, settings, plant_x, W0, tire, bank, caps_x0) if stage is not None else None
-    if first is None:
-        first = numpy_stage(p, settings, plant_x, W0, tire, bank, caps_x0, zoh)
-    op0, d0, caps = first
+
+    def linearize(x_plant, W, x_caps):
+        """(op, model, caps) by the ``stage`` hook, else (or when it declines) by numpy."""
+        out = stage(p, settings, x_plant, W, tire, bank, x_caps) if stage is not None else None
+        return out or numpy_stage(p, settings, x_plant, W, tire, bank, x_caps, zoh)
+    op0, d0, caps = linearize(plant_x, W0, x0 if st["slip_caps"] else None)
     stages = [d0] * N
     mode = settings.linearization
     if mode == "trajectory" and previous_plan is not None and _needed_slack(st, previous_plan[0]):
@@ -457,9 +458,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             # stage j of this horizon is stage j+1 of the previous one
             jj = min(j + 1, N - 1)
             xs = plant_state_from_model(p, states, X_prev[min(j + 1, N)], u)
-            Wj = W_prev + G @ u_prev[jj]
-            here = stage(p, settings, xs, Wj, tire, bank, None) if stage is not None else None
-            stages.append((here or numpy_stage(p, settings, xs, Wj, tire, bank, None, zoh))[1])
+            stages.append(linearize(xs, W_prev + G @ u_prev[jj], None)[1])
     elif mode == "trajectory":
         mode = "paper (no previous plan)"
     time_invariant = len(stages) == N and all(d is d0 for d in stages)
