@@ -1,8 +1,10 @@
 """Closed loop: controller x nonlinear plant x scenario -> one trajectory DataFrame.
 
-Each step: read the plant state (optionally scaled by the scenario's state
-error, or with measurement noise), form the reference, ask the controller
-for a command, hold it on the plant for dt (RK4).  The frame is indexed by
+Each step: read the plant's measured state (any plant of the interface in
+:mod:`vehicle.plant_interface`; optionally scaled by the scenario's state error, or
+with measurement noise), form the reference, ask the controller for a command,
+hold it on the plant for dt.  A measured state that is not finite, spins or stalls
+ends the run: ``.attrs["status"] = "diverged"`` with the step, never a warning.  The frame is indexed by
 time [s] and has one column per plant state, command, slip angle, load,
 rollover index, desired yaw rate, path error, constraint margin and solver
 figure; ``.attrs`` hold the provenance.
@@ -18,10 +20,12 @@ import numpy as np
 import pandas as pd
 
 import vehicle as V
-from vehicle.derived import rear_slip, rollover_index, yaw_rate_bound
+from vehicle.derived import rear_slip, yaw_rate_bound
 from vehicle.geometry import ACTUATORS, WHEELS
+from vehicle.plant_interface import Start, divergence
 
 from .controllers import make_controller
+from .plants import make_plant
 
 BODY = ("v_y", "r", "phi", "phi_dot")
 
@@ -162,16 +166,17 @@ def _start_trim(scenario):
         return None
 
 
-def initial_state(scenario, plant) -> np.ndarray:
-    """Plant state at t = 0: origin, heading 0, scenario speed (EV wheels at the given speed);
-    for the VHS car the trim of its line's start (side-slip, crab angle, roll), see ``_start_trim``."""
-    vals = {"u": scenario.speed}
-    if scenario.omega is not None:
-        vals.update({f"omega_{w}": scenario.omega for w in WHEELS if f"omega_{w}" in plant.states})
+def start_condition(scenario) -> Start:
+    """How the scenario starts (:class:`vehicle.plant_interface.Start`): its speed, initial torques and
+    EV wheel speeds, and for the VHS car the trim of its line's start (side-slip, crab angle, roll, steer)."""
     t = _start_trim(scenario)
-    if t is not None:
-        vals.update(v_y=t.v_y, phi=t.phi, psi=t.e_psi)
-    return plant.state_vector(**vals)
+    trim_vals = {} if t is None else {"v_y": t.v_y, "r": t.r, "phi": t.phi, "psi": t.e_psi, "steer": t.steer}
+    return Start(speed=scenario.speed, omega=scenario.omega, torque=tuple(scenario.torque), **trim_vals)
+
+
+def initial_state(scenario, plant) -> np.ndarray:
+    """Plant state at t = 0 (``plant.reset`` of :func:`start_condition`)."""
+    return plant.reset(start_condition(scenario), V.Environment(bank=scenario.bank, hold_speed=scenario.hold_speed))
 
 
 def initial_actuation(scenario) -> np.ndarray:
@@ -185,7 +190,7 @@ def initial_actuation(scenario) -> np.ndarray:
 
 
 def run_closed_loop(scenario, controller="realtime", steps: int | None = None, noise: dict | None = None,
-                    plant_params=None, seed: int = 0, progress=None) -> pd.DataFrame:
+                    plant_params=None, seed: int = 0, progress=None, plant=None) -> pd.DataFrame:
     """Simulate a scenario in closed loop.
 
     Parameters
@@ -193,37 +198,55 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
     scenario : Scenario
         From :func:`vehicle.scenarios.load_scenario`.
     controller : str or object
-        ``realtime``, ``realtime-trajectory``, ``cftoc``, ``nmpc``, or an object with ``step``.
+        A name of ``CONTROLLERS``, a user's ``module:attr``, or an object with the controller
+        interface (:mod:`comparison.controllers`).
     steps : int, optional
         Override the scenario's step count.
     noise : dict, optional
         Measurement noise standard deviations by plant state name (seeded).
     plant_params : VehicleParams, optional
-        Plant vehicle differing from the controller's (model error).
+        Plant vehicle differing from the controller's (model error; latstab plant).
     progress : callable, optional
         ``progress(done, total, label)``.
+    plant : str, dict or object, optional
+        The plant: a kind (``latstab``, ``commonroad-mb``, ...), a user's ``module:attr``, or an
+        object with the plant interface; default the scenario's ``[plant]``.
 
     Returns
     -------
     DataFrame
-        Indexed by time [s]; see the module card.
+        Indexed by time [s]; see the module card.  ``.attrs["status"]`` is ``completed`` or
+        ``diverged`` (then ``diverged_at_step``, ``diverged_at_t`` and ``diverged_reason``: the
+        run ends at the first step whose measured state is not finite, spins or stalls).
     """
     sc = scenario
     pp = plant_params or sc.vehicle
-    plant = V.Plant(pp, V.make_tire(pp, sc.plant_tire, mu_scale=sc.mu_scale),
-                    V.Environment(bank=sc.bank, hold_speed=sc.hold_speed))
+    plant_obj = make_plant(sc, plant, plant_params)
+    env = V.Environment(bank=sc.bank, hold_speed=sc.hold_speed)
     ctrl = make_controller(controller, sc) if isinstance(controller, str) else controller
-    names = plant.states
-    x = initial_state(sc, plant)
+    p = sc.vehicle
+    names = V.plant_states(p)
+    x_plant = plant_obj.reset(start_condition(sc), env)
     W = initial_actuation(sc)
     refgen = ReferenceGenerator(sc)
     rng = np.random.default_rng(seed)
     steps = steps or sc.steps
+    if not (isinstance(steps, (int, np.integer)) and steps >= 1):
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
     rows = []
-    p = sc.vehicle
     r_max = yaw_rate_bound(p, sc.speed)
+    status, diverged = "completed", {}
     for k in range(steps):
-        state = dict(zip(names, x))
+        state = {key: float(v) for key, v in plant_obj.measure(x_plant).items()}
+        why = divergence(state)
+        if why:
+            status, diverged = "diverged", {"diverged_at_step": k, "diverged_at_t": k * sc.dt, "diverged_reason": why}
+            break
+        missing = [n for n in names if n not in state]
+        if missing:
+            raise ValueError(f"plant {plant_obj.name!r} does not report {missing}, which the {p.model} controller reads")
+        state = {n: state[n] for n in names}
+        x = np.array([state[n] for n in names])
         ref = refgen(state)
         seen = x.copy()
         if sc.state_error:     # the model's states 5 % low: path errors and body states alike
@@ -236,21 +259,18 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
         if noise:
             for s, sd in noise.items():
                 seen[names.index(s)] += sd * rng.normal()
-        if ref["bank"] != plant.env.bank:      # the oval's bank changes along the track
-            plant.env = V.Environment(bank=ref["bank"], hold_speed=sc.hold_speed)
+        if ref["bank"] != env.bank:      # the oval's bank changes along the track
+            env = V.Environment(bank=ref["bank"], hold_speed=sc.hold_speed)
         out = ctrl.step(seen, W, ref["x_ref"], bank=ref["bank"], kappa=ref["kappa"], y_ref=ref["y_ref"],
                         psi_ref=ref["psi_ref"])
-        W = out.command
-        diag = plant.diagnostics(x, W)
+        W = np.asarray(out.command, float)
+        diag = plant_obj.report(x_plant, W, env)
         row = {"t": k * sc.dt, **state}
         row.update(dict(zip(ACTUATORS, W)))
         for w in WHEELS:
-            row[f"alpha_{w}"] = diag[f"alpha_{w}"]
-            row[f"F_z_{w}"] = diag[f"F_z_{w}"]
-            row[f"F_y_{w}"] = diag[f"f_y_{w}"]
-            if p.model == "general_ev":
-                row[f"sigma_{w}"] = diag[f"sigma_{w}"]
-        ri = rollover_index(pp, state["phi"], state["phi_dot"])
+            for q in ("alpha", "F_z", "F_y") + (("sigma",) if p.model == "general_ev" else ()):
+                row[f"{q}_{w}"] = float(diag.get(f"{q}_{w}", np.nan))
+        ri = float(diag.get("RI", np.nan))
         ra = rear_slip(p, state["u"], state["v_y"], state["r"])
         row.update({"RI": ri, "r_d": ref["r_d"], "e_y": ref["e_y"], "rear_slip": ra, "bank": ref["bank"],
                     "trim_alpha": ref["trim_alpha"], "s": ref.get("s", np.nan),
@@ -260,17 +280,29 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                     "phase": getattr(out, "phase", ""),
                     "cost": out.cost})
         rows.append(row)
-        x = plant.step(x, W, sc.dt)
+        try:
+            x_plant = plant_obj.step(x_plant, W, sc.dt, env)
+        except (ValueError, ArithmeticError) as exc:
+            status = "diverged"
+            diverged = {"diverged_at_step": k + 1, "diverged_at_t": (k + 1) * sc.dt,
+                        "diverged_reason": f"plant step failed: {exc}"}
+            break
         if progress:
             progress(k + 1, steps, f"{sc.name} {getattr(ctrl, 'name', controller)}")
+    if not rows:
+        raise ValueError(f"{sc.name}: the start state already diverges ({diverged.get('diverged_reason')})")
     df = pd.DataFrame(rows).set_index("t")
     # where the last command leaves the car (the overtake's last checkpoint is passed there)
-    final = {"t": steps * sc.dt, **dict(zip(names, map(float, x)))}
+    final = None
+    if status == "completed":
+        last = plant_obj.measure(x_plant)
+        final = {"t": steps * sc.dt, **{n: float(last[n]) for n in names}}
     import casadi
     import osqp
     import pyomo
-    df.attrs.update({"final_state": final, "scenario": sc.name, "controller": getattr(ctrl, "name", str(controller)),
-                     "vehicle": p.name, "plant_vehicle": pp.name, "plant_tire": sc.plant_tire,
+    df.attrs.update({"final_state": final, "status": status, **diverged, "plant": plant_obj.name,
+                     "scenario": sc.name, "controller": getattr(ctrl, "name", str(controller)),
+                     "vehicle": p.name, "plant_vehicle": pp.name, "plant_tire": sc.plant_tire or pp.tire_model,
                      "versions": {"python": platform.python_version(), "numpy": np.__version__,
                                   "osqp": osqp.__version__, "casadi": casadi.__version__,
                                   "pyomo": pyomo.__version__}})

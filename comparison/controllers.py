@@ -1,9 +1,35 @@
-"""The three controllers behind one interface, for the closed loop.
+"""The controller interface, and the shipped controllers behind it.
 
-``realtime`` (the condensed OSQP QP), ``cftoc`` (the same problem in Pyomo,
-Ipopt) and ``nmpc`` (the nonlinear-tire Pyomo model, Ipopt) each take the
-measured plant state, the held actuation and the step's reference and return
-the command to apply with the solver's account of itself.  This is where
+Model card
+----------
+A controller is an object with ``name`` (str) and
+
+``step(x, W0, x_ref, *, bank, kappa, y_ref, psi_ref) -> ControlStep``
+
+* ``x``: the measured plant state (as the controller's model sees it: with the
+  scenario's state error and noise), ndarray in ``vehicle.plant_states(vehicle)``
+  order: ``x, y, psi`` [m, m, rad], ``u, v_y`` [m/s], ``r`` [rad/s], ``phi`` [rad]
+  (ISO: right side down), ``phi_dot`` [rad/s], and for the general EV
+  ``omega_fl..omega_rr`` [rad/s] (conventions: :mod:`vehicle.plant_interface`);
+* ``W0``: the command applied over the last sample, 8 values in ``ACTUATORS``
+  order [N m, rad].  latstab's MPCs plan increments about it, linearize at it and
+  hold it over the horizon (MODEL_NOTES 4); another controller may ignore it;
+* ``x_ref``: the reference in the MPC model's states (N, n) or (n,) (the trim
+  of the road on curves and banks; see ``comparison.closed_loop.ReferenceGenerator``);
+* ``bank`` [rad], ``kappa`` [1/m] (per stage on a curved line), ``y_ref`` [m] and
+  ``psi_ref`` [rad]: the reference line's offset and heading at the car, so that
+  e_y = y - y_ref and e_psi = psi - psi_ref (on a curved line, y_ref = y - e_y).
+
+The :class:`ControlStep` it returns carries the ``command`` (8 values) and, where the
+controller has them, its solver's account (status, times, iterations); the rest keep
+their defaults.  Give ``problem`` (the :class:`vehicle.problem.MPCProblem` it solved)
+and ``u_plan`` (its decisions) and ``latstab crosscheck --controller`` compares its
+first move with the CFTOC's on that problem.
+
+A user's controller is named ``module:attr``: ``attr(scenario)`` builds it
+(see :mod:`comparison.user_example`).  Shipped: ``realtime`` (the condensed QP),
+``cftoc`` (the same problem in Pyomo, Ipopt) and ``nmpc`` (the nonlinear-tire Pyomo
+model, Ipopt), with the realtime variants of ``CONTROLLERS``.  This is where
 ``realtime`` and ``reference`` meet; neither imports the other.
 """
 from __future__ import annotations
@@ -24,12 +50,12 @@ class ControlStep:
     """What a controller did in one step."""
 
     command: np.ndarray
-    status: str
-    solve_time: float
-    step_time: float
-    iterations: int
-    problem: object = field(repr=False)
-    u_plan: np.ndarray = field(repr=False)
+    status: str = "optimal"
+    solve_time: float = np.nan
+    step_time: float = np.nan
+    iterations: int = 0
+    problem: object = field(repr=False, default=None)
+    u_plan: np.ndarray = field(repr=False, default=None)
     cost: float = np.nan
     flags: tuple = ()
     message: str = ""
@@ -101,7 +127,7 @@ class NMPCController:
 
 
 def make_controller(kind: str, scenario):
-    """A controller for a scenario by name (see ``CONTROLLERS``)."""
+    """A controller for a scenario by name (see ``CONTROLLERS``) or a user's ``module:attr``."""
     p, s = scenario.vehicle, scenario.settings
     if kind == "realtime":
         return RealtimeController(p, s)
@@ -123,4 +149,16 @@ def make_controller(kind: str, scenario):
         return CFTOCController(p, s)
     if kind == "nmpc":
         return NMPCController(p, s, bank=scenario.bank, speed=scenario.speed)
+    if ":" in kind:
+        from .plugins import load_object
+        factory = load_object(kind, "controller")
+        try:
+            ctrl = factory(scenario)
+        except TypeError as exc:
+            raise ValueError(f"controller {kind!r}: calling it as {kind.partition(':')[2]}(scenario) failed: {exc}") from None
+        if not callable(getattr(ctrl, "step", None)):
+            raise ValueError(f"controller {kind!r}: {type(ctrl).__name__} has no step() (see comparison.controllers)")
+        if not isinstance(getattr(ctrl, "name", None), str):
+            ctrl.name = kind
+        return ctrl
     raise ValueError(f"unknown controller {kind!r}; choose from {CONTROLLERS}")

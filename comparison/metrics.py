@@ -22,7 +22,9 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     ``worst_wheel_slip`` (longitudinal slip, see :func:`longitudinal_slip`);
     ``checkpoint_error_<i>`` [m] (y - y_cp when passing x_cp), and
     ``final_y``, ``final_r`` [m, rad/s].  ``not_optimal`` counts solver steps
-    that were not optimal.
+    that were not optimal.  A quantity the plant does not report (NaN columns, e.g.
+    RI on a single-track plant) gives NaN figures: missing, never 0.  ``run_status``
+    is ``completed`` or ``diverged`` (then ``diverged_at_t`` [s]).
     """
     out = {}
     if scenario.reference["kind"] in ("checkpoints", "oval"):
@@ -37,18 +39,21 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     yaw = (df.r - df.r_d).to_numpy()
     out["rms_yaw_error"] = float(np.sqrt(np.mean(yaw**2)))
     out["max_abs_yaw_error"] = float(np.max(np.abs(yaw)))
-    alpha = df[[f"alpha_{w}" for w in WHEELS]].abs().to_numpy()
-    out["max_abs_alpha"] = float(alpha.max())
+    alpha = df[[f"alpha_{w}" for w in WHEELS]].abs().to_numpy(dtype=float)
+    out["max_abs_alpha"] = _nanmax(alpha)
     if "trim_alpha" in df and np.nanmax(df.trim_alpha.to_numpy(dtype=float), initial=0.0) > 0:
         # what the road demands (steady-state trim) beside what the controller adds on top
         trim_a = df.trim_alpha.to_numpy(dtype=float)
         out["road_demand_alpha"] = float(np.nanmax(trim_a))
-        out["controller_added_alpha"] = float(np.nanmax(alpha.max(axis=1) - trim_a))
+        out["controller_added_alpha"] = _nanmax(alpha.max(axis=1) - trim_a)
     if scenario.bank and scenario.vehicle.model == "vhs":
         out["straight_line_alpha"] = straight_line_alpha(scenario)
-    out["max_abs_RI"] = float(df.RI.abs().max())
+    out["max_abs_RI"] = _nanmax(df.RI.abs().to_numpy(dtype=float))
     for name, col in (("rear_slip", "margin_rear_slip"), ("yaw_rate", "margin_yaw_rate"), ("RI", "margin_RI")):
-        excess = -df[col].to_numpy()
+        excess = -df[col].to_numpy(dtype=float)
+        if np.isnan(excess).any():      # the plant does not report it: missing, not 0
+            out[f"violations_{name}"] = out[f"worst_{name}"] = float("nan")
+            continue
         out[f"violations_{name}"] = int((excess > 1e-9).sum())
         out[f"worst_{name}"] = float(max(0.0, excess.max()))
     if scenario.vehicle.model == "general_ev":
@@ -61,7 +66,16 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     out["final_y"] = float(df.y.iloc[-1])
     out["final_r"] = float(df.r.iloc[-1])
     out["not_optimal"] = int((df.status != "optimal").sum())
+    out["run_status"] = df.attrs.get("status", "completed")
+    if out["run_status"] == "diverged":
+        out["diverged_at_t"] = float(df.attrs["diverged_at_t"])
     return out
+
+
+def _nanmax(a) -> float:
+    """The largest value that is not NaN; NaN (missing) when every value is."""
+    a = np.asarray(a, dtype=float)
+    return float(np.nanmax(a)) if np.isfinite(a).any() else float("nan")
 
 
 def driven_xy(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:

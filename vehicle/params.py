@@ -14,7 +14,10 @@ described differently:
 * roll inertia ``I_xx`` carries ``about = "roll_axis"`` (general EV) or
   ``about = "cg"`` (Dallara; converted with I_O = I_xx,cg + m_s h_s^2);
 * roll suspension is either ``k_phi``/``c_phi`` or the spring-damper
-  ``k_s``/``b_s``/``l_s`` with k_phi = k_s l_s^2 / 2, c_phi = b_s l_s^2 / 2.
+  ``k_s``/``b_s``/``l_s`` with k_phi = k_s l_s^2 / 2, c_phi = b_s l_s^2 / 2;
+* heights are two of ``h_cg`` (the whole car's CoG above ground), ``h_s`` (the
+  sprung mass's CoG above the roll axis) and ``h_ra`` (the roll axis above ground,
+  0 allowed); the third follows from m h_cg = m_s (h_ra + h_s) + m_u h_u.
 """
 from __future__ import annotations
 
@@ -51,8 +54,6 @@ _NUMERIC_FIELDS: dict[str, tuple[str, str, str]] = {
     "l_r": ("m", "pos", "CoG to rear axle"),
     "t_f": ("m", "pos", "front track width"),
     "t_r": ("m", "pos", "rear track width"),
-    "h_cg": ("m", "pos", "CoG height above ground"),
-    "h_s": ("m", "pos", "sprung-mass CoG above the roll axis"),
     "h_u": ("m", "pos", "unsprung-mass CoG height"),
     "I_zz": ("kg m^2", "pos", "yaw inertia"),
     "R_w": ("m", "pos", "effective wheel radius"),
@@ -79,6 +80,12 @@ _ROLL_FORMS = {
     "b_s": ("N s/m", "nonneg"),
     "l_s": ("m", "pos"),
 }
+#: The CoG and roll-axis heights: a file gives two of the three, each as what it is.
+_HEIGHTS = {
+    "h_cg": ("m", "pos", "CoG height of the whole car above ground"),
+    "h_s": ("m", "pos", "sprung-mass CoG above the roll axis"),
+    "h_ra": ("m", "nonneg", "roll-axis height above ground (0: at ground level)"),
+}
 _NEEDED_BY_EV_ONLY = ("I_w",)
 
 
@@ -98,8 +105,9 @@ class VehicleParams:
         CoG to front and rear axle [m].
     t_f, t_r : float
         Front and rear track width [m].
-    h_cg, h_s, h_u : float
-        CoG height, sprung CoG above roll axis, unsprung CoG height [m].
+    h_ra, h_s, h_u : float
+        Roll-axis height above ground, sprung CoG above the roll axis, unsprung CoG
+        height [m]; the whole car's CoG height is the property ``h_cg``.
     I_xx_roll : float
         Roll inertia of the sprung mass about the roll axis [kg m^2].
     I_zz : float
@@ -138,7 +146,7 @@ class VehicleParams:
     l_r: float
     t_f: float
     t_r: float
-    h_cg: float
+    h_ra: float
     h_s: float
     h_u: float
     I_xx_roll: float
@@ -175,13 +183,12 @@ class VehicleParams:
             raise VehicleFileError(where, "dugoff_form", f"must be one of {DUGOFF_FORMS}, got {self.dugoff_form!r}")
         for name, (unit, check, _) in _NUMERIC_FIELDS.items():
             _check_value(where, name, getattr(self, name), check)
-        for name in ("I_xx_roll", "k_phi"):
+        for name in ("I_xx_roll", "k_phi", "h_s"):
             _check_value(where, name, getattr(self, name), "pos")
+        _check_value(where, "h_ra", self.h_ra, "nonneg")
         _check_value(where, "c_phi", self.c_phi, "nonneg")
         if not self.m_s < self.m:
             raise VehicleFileError(where, "m_s", f"sprung mass {self.m_s} kg must be below the total mass {self.m} kg")
-        if not self.h_s < self.h_cg:
-            raise VehicleFileError(where, "h_s", f"h_s = {self.h_s} m puts the roll axis below the ground (h_cg = {self.h_cg} m)")
         if not self.Q_min <= self.Q_max:
             raise VehicleFileError(where, "Q_min", f"Q_min = {self.Q_min} N m must not exceed Q_max = {self.Q_max} N m")
         if self.roll_denominator <= 0:
@@ -205,8 +212,18 @@ class VehicleParams:
 
     @property
     def h_R(self) -> float:
-        """Roll-centre height above ground, h_cg - h_s [m]."""
-        return self.h_cg - self.h_s
+        """Roll-centre (roll-axis) height above ground h_ra [m], the RI's h_R (MODEL_NOTES 4)."""
+        return self.h_ra
+
+    @property
+    def h_cg_sprung(self) -> float:
+        """The sprung mass's CoG height above ground, h_ra + h_s [m]."""
+        return self.h_ra + self.h_s
+
+    @property
+    def h_cg(self) -> float:
+        """The whole car's CoG height above ground, (m_s (h_ra + h_s) + m_u h_u)/m [m]."""
+        return (self.m_s * self.h_cg_sprung + self.m_u * self.h_u) / self.m
 
     @property
     def track(self) -> float:
@@ -288,7 +305,7 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
             raise VehicleFileError(path, key, f"must be a string, got {value!r}")
         values[key] = value
 
-    known = set(_NUMERIC_FIELDS) | {_INERTIA[0]} | set(_ROLL_FORMS)
+    known = set(_NUMERIC_FIELDS) | {_INERTIA[0]} | set(_ROLL_FORMS) | set(_HEIGHTS)
     unknown = set(raw) - known
     if unknown:
         key = sorted(unknown)[0]
@@ -307,6 +324,8 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
     if "I_w" not in values:
         values["I_w"] = 1.0  # unused by the VHS model (no wheel states)
         sources["I_w"] = "unused placeholder: the VHS model has no wheel-spin states"
+
+    _heights(path, raw, values, sources)
 
     if _INERTIA[0] not in raw:
         raise VehicleFileError(path, "I_xx", "required field is missing (roll inertia, in kg m^2)")
@@ -342,6 +361,36 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
             values[key], sources[key] = _quantity(path, raw, key, _ROLL_FORMS[key][0])
             _check_value(path, key, values[key], _ROLL_FORMS[key][1])
     return VehicleParams(**values, sources=sources, path=str(path))
+
+
+def _heights(path, raw, values, sources) -> None:
+    """h_ra and h_s from the two of h_cg, h_s, h_ra the file gives (module card)."""
+    given = [k for k in _HEIGHTS if k in raw]
+    if len(given) != 2:
+        key = given[2] if len(given) > 2 else next(k for k in _HEIGHTS if k not in raw)
+        raise VehicleFileError(path, key, f"give exactly two of h_cg, h_s, h_ra (got {', '.join(given) or 'none'}): "
+                                          "the third follows from m h_cg = m_s (h_ra + h_s) + m_u h_u")
+    h = {}
+    for key in given:
+        unit, check, _desc = _HEIGHTS[key]
+        h[key], sources[key] = _quantity(path, raw, key, unit)
+        _check_value(path, key, h[key], check)
+    m, m_s, h_u = values["m"], values["m_s"], values["h_u"]
+    if "h_cg" in h:
+        h_sprung = (m * h["h_cg"] - (m - m_s) * h_u) / m_s
+        if "h_s" in h:
+            h["h_ra"] = h_sprung - h["h_s"]
+            sources["h_ra"] = "derived: (m h_cg - m_u h_u)/m_s - h_s"
+            if h["h_ra"] < 0:
+                raise VehicleFileError(path, "h_s", f"h_s = {h['h_s']} m puts the roll axis {-h['h_ra']:.4g} m below "
+                                                    f"the ground (the sprung CoG is {h_sprung:.4g} m high)")
+        else:
+            h["h_s"] = h_sprung - h["h_ra"]
+            sources["h_s"] = "derived: (m h_cg - m_u h_u)/m_s - h_ra"
+            if h["h_s"] <= 0:
+                raise VehicleFileError(path, "h_ra", f"h_ra = {h['h_ra']} m is not below the sprung CoG "
+                                                     f"({h_sprung:.4g} m high)")
+    values["h_ra"], values["h_s"] = h["h_ra"], h["h_s"]
 
 
 def shipped_vehicles() -> list[str]:

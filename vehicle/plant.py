@@ -119,7 +119,8 @@ def plant_rhs(state: dict, inputs: dict, p: VehicleParams, tire, env: Environmen
 
 
 class Plant:
-    """Fixed-step RK4 simulation of the nonlinear plant.
+    """Fixed-step RK4 simulation of the nonlinear plant (latstab's own implementation of the
+    plant interface, :mod:`vehicle.plant_interface`; its state is ``plant_states(params)``).
 
     Parameters
     ----------
@@ -143,6 +144,35 @@ class Plant:
             raise ValueError(f"max_step must be a positive time in s, got {max_step!r}")
         self.params, self.tire, self.env, self.max_step = params, tire, env or Environment(), float(max_step)
         self.states = plant_states(params)
+        self.name = f"latstab ({type(tire).__name__.removesuffix('Tire').lower()} tires)"
+
+    def reset(self, start, env: Environment | None = None) -> np.ndarray:
+        """The state at t = 0 from a :class:`vehicle.plant_interface.Start` (the interface's reset)."""
+        if env is not None:
+            self.env = env
+        vals = {"u": start.speed, "v_y": start.v_y, "r": start.r, "phi": start.phi, "psi": start.psi}
+        if start.omega is not None:
+            vals.update({k: start.omega for k in OMEGAS if k in self.states})
+        return self.state_vector(**vals)
+
+    def measure(self, x: np.ndarray) -> dict:
+        """The state by name: it is already in the interface's conventions."""
+        return dict(zip(self.states, (float(v) for v in x)))
+
+    def report(self, x: np.ndarray, w: np.ndarray, env: Environment | None = None) -> dict:
+        """Slip angles, loads, lateral forces, slip ratios (EV) and RI at state x, input w."""
+        from .derived import rollover_index
+        if env is not None:
+            self.env = env
+        d = self.diagnostics(x, w)
+        out = {}
+        for wh in WHEELS:
+            out[f"alpha_{wh}"], out[f"F_z_{wh}"], out[f"F_y_{wh}"] = d[f"alpha_{wh}"], d[f"F_z_{wh}"], d[f"f_y_{wh}"]
+            if self.params.model == "general_ev":
+                out[f"sigma_{wh}"] = d[f"sigma_{wh}"]
+        state = dict(zip(self.states, x))
+        out["RI"] = float(rollover_index(self.params, state["phi"], state["phi_dot"]))
+        return out
 
     def rhs_vector(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
         """State derivative as an array in ``self.states`` order; w in ACTUATORS order."""
@@ -151,8 +181,10 @@ class Plant:
         d = plant_rhs(state, inputs, self.params, self.tire, self.env, SCALAR)
         return np.array([d[n] for n in self.states])
 
-    def step(self, x: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
-        """Advance x by dt [s] with actuation w held (zero-order hold)."""
+    def step(self, x: np.ndarray, w: np.ndarray, dt: float, env: Environment | None = None) -> np.ndarray:
+        """Advance x by dt [s] with actuation w held (zero-order hold), on ``env`` if given."""
+        if env is not None:
+            self.env = env
         x = np.asarray(x, dtype=float)
         w = np.asarray(w, dtype=float)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(w))):

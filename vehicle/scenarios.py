@@ -8,7 +8,8 @@ A scenario file in ``data/scenarios`` has top-level ``name``, ``description``,
 * ``[run]``: ``speed`` [m/s], ``steps``, ``bank`` [rad], ``mu_scale`` [-],
   ``state_error`` [-] (the controller's model states are (1 - e) times the
   true ones: path errors, side-slip, yaw and roll; the paper's 5 % case),
-  ``plant_tire`` (dugoff | dugoff_small_angle | pacejka | linear), ``hold_speed``
+  ``plant_tire`` (dugoff | dugoff_small_angle | pacejka | linear; default the vehicle
+  file's ``tire_model``, the law the controller linearizes), ``hold_speed``
   (true: an ideal speed controller holds u, the paper's assumption);
 * ``[controller]``: any :class:`vehicle.problem.MPCSettings` field (the rest
   are the paper's, :func:`vehicle.problem.paper_settings`);
@@ -25,6 +26,13 @@ A scenario file in ``data/scenarios`` has top-level ``name``, ``description``,
   ``trim`` (VHS; default true: the car starts in the steady state of its line's
   start, its crab, side-slip and roll on a bank or in a turn; false starts it
   straight with every lateral state zero);
+* ``[plant]``: the plant the controller drives (:mod:`vehicle.plant_interface`):
+  ``kind = "latstab"`` (default: the nonlinear double-track plant, with optional
+  ``tire``, the same as ``run.plant_tire``), ``"commonroad-mb"``, ``"commonroad-std"``
+  or ``"commonroad-st"`` (:mod:`vehicle.commonroad_plant`, with ``vehicle``,
+  ``steer_time_constant`` [s], ``steering_rate_max`` [rad/s], ``speed_gain`` [1/s],
+  ``settle_time`` [s]), or a user's plant as ``"module:attr"`` with an ``options``
+  table passed to it as keyword arguments;
 * ``[vehicle_changes]``: numeric vehicle fields that differ in this scenario
   (controller and plant alike), e.g. ``alpha_max``.
 
@@ -73,8 +81,10 @@ class Scenario:
     state_error : float
         The controller's model states are (1 - state_error) times the true ones: the path
         errors e_y, e_psi (or y to the checkpoint) and v_y, r, phi, phi_dot.
-    plant_tire : str
-        Plant tire law.
+    plant_tire : str or None
+        The latstab plant's tire law (None: the vehicle file's).
+    plant : dict
+        ``kind`` and its options (see the module card).
     hold_speed : bool
         An ideal speed controller holds u (the paper's assumption); false lets
         the plant's longitudinal force change it.
@@ -97,7 +107,8 @@ class Scenario:
     bank: float = 0.0
     mu_scale: float = 1.0
     state_error: float = 0.0
-    plant_tire: str = "dugoff"
+    plant_tire: str | None = None
+    plant: dict = field(default_factory=lambda: {"kind": "latstab"})
     hold_speed: bool = True
     reference: dict = field(default_factory=dict)
     torque: tuple = (0.0, 0.0, 0.0, 0.0)
@@ -143,7 +154,7 @@ def _typed(path, key, value, kind):
 def parse_scenario(raw: dict, path) -> Scenario:
     """Validate a parsed scenario document."""
     raw = dict(raw)
-    known = {"name", "description", "vehicle", "vehicle_changes", "run", "controller", "reference", "initial"}
+    known = {"name", "description", "vehicle", "vehicle_changes", "run", "controller", "reference", "initial", "plant"}
     for key in raw:
         if key not in known:
             raise ScenarioFileError(path, key, f"unknown key; expected {sorted(known)}")
@@ -266,8 +277,70 @@ def parse_scenario(raw: dict, path) -> Scenario:
             start_trim = value
         else:
             raise ScenarioFileError(path, f"initial.{key}", "unknown key; expected torque, omega, trim")
+    plant = parse_plant(raw.get("plant", {}), path, "plant")
+    if "tire" in plant:
+        if "plant_tire" in vals:
+            raise ScenarioFileError(path, "plant.tire", "given twice (also as run.plant_tire)")
+        vals["plant_tire"] = plant.pop("tire")
+    if plant["kind"] in COMMONROAD_KINDS and (vals.get("bank", 0.0) or ref.get("kind") == "oval"
+                                              or vehicle.model != "vhs"):
+        raise ScenarioFileError(path, "plant.kind", f"{plant['kind']} has no road bank and no wheel torques: it needs "
+                                                    "a VHS vehicle on a flat road (bank 0, not the oval)")
     return Scenario(name=str(raw["name"]), description=str(raw.get("description", "")), vehicle=vehicle,
-                    settings=settings, reference=ref, torque=torque, omega=omega, start_trim=start_trim, path=str(path), **vals)
+                    settings=settings, reference=ref, torque=torque, omega=omega, start_trim=start_trim, path=str(path),
+                    plant=plant, **vals)
+
+
+#: CommonRoad plant kinds (vehicle.commonroad_plant.MODELS) and their options' checks.
+COMMONROAD_KINDS = ("commonroad-mb", "commonroad-std", "commonroad-st")
+_PLANT_OPTIONS = {
+    "latstab": {"tire": (str, lambda v: v in PLANT_TIRES, f"must be one of {PLANT_TIRES}")},
+    "commonroad": {"vehicle": (str, lambda v: v in ("bmw_320i", "ford_escort", "vw_vanagon"),
+                               "must be one of bmw_320i, ford_escort, vw_vanagon"),
+                   "steer_time_constant": (float, lambda v: 1e-3 <= v <= 1.0, "must be in [0.001, 1] s"),
+                   "steering_rate_max": (float, lambda v: 0 < v <= 10, "must be in (0, 10] rad/s"),
+                   "speed_gain": (float, lambda v: 0 < v <= 50, "must be in (0, 50] 1/s"),
+                   "settle_time": (float, lambda v: 0 <= v <= 30, "must be in [0, 30] s")},
+}
+
+
+def parse_plant(table, path, where: str = "plant") -> dict:
+    """Validate a ``[plant]`` table (or a ``--plant`` value as ``{"kind": ...}``); returns a new dict."""
+    if isinstance(table, str):
+        table = {"kind": table}
+    if not isinstance(table, dict):
+        raise ScenarioFileError(path, where, f"must be a table with 'kind', got {table!r}")
+    table = dict(table)
+    kind = table.pop("kind", "latstab")
+    if not isinstance(kind, str):
+        raise ScenarioFileError(path, f"{where}.kind", f"must be a string, got {kind!r}")
+    out = {"kind": kind}
+    if ":" in kind:
+        module, _, attr = kind.partition(":")
+        if not (module and attr and all(part.isidentifier() for part in module.split(".") + attr.split("."))):
+            raise ScenarioFileError(path, f"{where}.kind", f"a user's plant is 'module:attr', got {kind!r}")
+        options = table.pop("options", {})
+        if not isinstance(options, dict):
+            raise ScenarioFileError(path, f"{where}.options", "must be a table of keyword arguments")
+        out["options"] = dict(options)
+        allowed = {}
+    elif kind == "latstab":
+        allowed = _PLANT_OPTIONS["latstab"]
+    elif kind in COMMONROAD_KINDS:
+        allowed = _PLANT_OPTIONS["commonroad"]
+    else:
+        raise ScenarioFileError(path, f"{where}.kind", f"must be latstab, {', '.join(COMMONROAD_KINDS)} or a user's "
+                                                       f"'module:attr', got {kind!r}")
+    for key, value in table.items():
+        if key not in allowed:
+            raise ScenarioFileError(path, f"{where}.{key}", f"unknown key for plant kind {kind!r}; "
+                                                            f"expected {sorted(allowed) or ['options']}")
+        typ, ok, why = allowed[key]
+        v = _typed(path, f"{where}.{key}", value, typ)
+        if not ok(v):
+            raise ScenarioFileError(path, f"{where}.{key}", f"{why}, got {v!r}")
+        out[key] = v
+    return out
 
 
 def shipped_scenarios() -> list[str]:

@@ -66,16 +66,29 @@ def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0) -> Trim:
         d = plant_rhs(state(z), inputs(z), p, tire, env, SCALAR)
         return [d["v_y"], d["r"], d["phi_dot"]]
 
-    # several starts (the saturated Dugoff branch has far-away spurious roots): keep the
-    # converged solution with the least side-slip
-    best, msg = None, ""
-    for v0 in (0.0, -0.02 * speed, 0.02 * speed, -0.1 * speed, 0.1 * speed):
-        z, info, ok, msg = fsolve(resid, [v0, 0.0, p.wheelbase * kappa], full_output=True, xtol=1e-12)
-        if ok == 1 and max(abs(v) for v in resid(z)) < 1e-6 and (best is None or abs(z[0]) < abs(best[0])):
-            best = z
+    # several starts: the linear-tire bicycle model's trim (on the unsaturated side, where the
+    # wanted root is), and side-slips around it.  The tire curve has roots on its saturated side
+    # too (the same forces at far larger slip): keep the converged root with the least slip.
+    a_y = speed * r
+    C = 2 * p.C_alpha
+    alpha_f, alpha_r = p.m * a_y * p.l_r / (p.wheelbase * C), p.m * a_y * p.l_f / (p.wheelbase * C)
+    lin = [p.l_r * r - speed * alpha_r, 0.0, p.wheelbase * kappa + alpha_f - alpha_r]
+    starts = [lin] + [[v0, 0.0, p.wheelbase * kappa] for v0 in (0.0, -0.02 * speed, 0.02 * speed,
+                                                                -0.1 * speed, 0.1 * speed)]
+    best, best_slip, msg = None, np.inf, ""
+    for z0 in starts:
+        z, info, ok, msg = fsolve(resid, z0, full_output=True, xtol=1e-12)
+        if ok != 1 or max(abs(v) for v in resid(z)) >= 1e-6:
+            continue
+        f = corner_forces(state(z), inputs(z), p, tire, env, SCALAR)
+        alphas = np.array([f[f"alpha_{w}"] for w in WHEELS])
+        stiffness = tire.linearize(alphas, np.zeros(4), np.array([f[f"F_z_{w}"] for w in WHEELS])).c_alpha
+        slip = float(np.abs(alphas).max())
+        if np.all(stiffness > 0) and slip < best_slip - 1e-12:   # the stable side of every tire's curve
+            best, best_slip = z, slip
     if best is None:
         raise ValueError(f"no steady state at u = {speed} m/s, bank = {bank} rad, kappa = {kappa} 1/m "
-                         f"(the tires cannot hold it): {msg}")
+                         f"on the stable side of the tire curves (the tires cannot hold it): {msg}")
     z = best
     f = corner_forces(state(z), inputs(z), p, tire, env, SCALAR)
     return Trim(speed=speed, bank=bank, kappa=kappa, v_y=float(z[0]), r=r, phi=float(z[1]), steer=float(z[2]),

@@ -1,0 +1,57 @@
+"""The plant a closed loop drives, from the scenario's ``[plant]`` table or ``--plant``.
+
+Kinds: ``latstab`` (:class:`vehicle.plant.Plant`), ``commonroad-mb``, ``commonroad-std``,
+``commonroad-st`` (:class:`vehicle.commonroad_plant.CommonRoadPlant`) and a user's
+``module:attr``: a callable ``attr(scenario, vehicle, **options)`` returning an object with
+the plant interface (:mod:`vehicle.plant_interface`), ``vehicle`` being the plant's
+:class:`vehicle.params.VehicleParams` (the controller's, or the model-error one).
+"""
+from __future__ import annotations
+
+import vehicle as V
+from vehicle.plant_interface import check_plant
+from vehicle.scenarios import parse_plant
+
+from .plugins import load_object
+
+PLANT_KINDS = ("latstab", "commonroad-mb", "commonroad-std", "commonroad-st")
+
+
+def plant_spec(scenario, plant=None) -> dict:
+    """The plant table: ``plant`` (a kind or ``module:attr`` string, ``--plant``) overrides the scenario's."""
+    if plant is None:
+        return dict(scenario.plant)
+    return parse_plant(plant, "--plant", "--plant")
+
+
+def make_plant(scenario, plant=None, plant_params=None):
+    """A plant object for a scenario (see the module card); ``plant_params``: the plant's vehicle."""
+    if plant is not None and not isinstance(plant, (str, dict)):
+        check_plant(plant)
+        return plant
+    spec = plant_spec(scenario, plant)
+    kind = spec["kind"]
+    pp = plant_params or scenario.vehicle
+    if kind == "latstab":
+        return V.Plant(pp, V.make_tire(pp, scenario.plant_tire, mu_scale=scenario.mu_scale),
+                       V.Environment(bank=scenario.bank, hold_speed=scenario.hold_speed))
+    if plant_params is not None and plant_params != scenario.vehicle:
+        raise ValueError(f"plant {kind!r}: model error (a changed plant vehicle) applies to the latstab plant only")
+    if scenario.mu_scale != 1.0 or scenario.plant_tire:
+        raise ValueError(f"plant {kind!r}: run.mu_scale and run.plant_tire apply to the latstab plant only")
+    if kind.startswith("commonroad-"):
+        from vehicle.commonroad_plant import CommonRoadPlant
+        if scenario.bank:
+            raise ValueError(f"plant {kind!r} has no road bank; the scenario's bank is {scenario.bank} rad")
+        opts = {k: v for k, v in spec.items() if k != "kind"}
+        return CommonRoadPlant(kind, speed=scenario.speed, **opts)
+    factory = load_object(kind, "plant")
+    try:
+        obj = factory(scenario, pp, **spec.get("options", {}))
+    except TypeError as exc:
+        raise ValueError(f"plant {kind!r}: calling it as {kind.partition(':')[2]}(scenario, vehicle, **options) "
+                         f"failed: {exc}") from None
+    check_plant(obj, f"plant {kind!r}")
+    if not hasattr(obj, "name"):
+        obj.name = kind
+    return obj
