@@ -10,7 +10,7 @@ import argparse
 import os
 import sys
 
-from .names import CONTROLLERS
+from .names import CONTROLLERS, PLANTS
 
 
 def _positive(text: str) -> float:
@@ -21,6 +21,29 @@ def _positive(text: str) -> float:
     if not value > 0 or value != value or value == float("inf"):
         raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
     return value
+
+
+def _controller(text: str) -> str:
+    if text in CONTROLLERS or (":" in text and all(text.partition(":")[::2])):
+        return text
+    raise argparse.ArgumentTypeError(f"must be one of {', '.join(CONTROLLERS)} or a user's module:attr, got {text!r}")
+
+
+def _plant(text: str) -> str:
+    if text in PLANTS or (":" in text and all(text.partition(":")[::2])):
+        return text
+    raise argparse.ArgumentTypeError(f"must be one of {', '.join(PLANTS)} or a user's module:attr, got {text!r}")
+
+
+CONTROLLER_HELP = (f"a shipped controller ({', '.join(CONTROLLERS)}) or a user's module:attr, attr(scenario) "
+                   "returning an object with step() (see comparison.controllers and comparison.user_example)")
+PLANT_HELP = (f"the plant driven: {', '.join(PLANTS)} or a user's module:attr, attr(scenario, vehicle) returning an "
+              "object with reset/step/measure/report (see vehicle.plant_interface); default: the scenario's [plant], "
+              "else latstab")
+
+
+def _add_plant(parser) -> None:
+    parser.add_argument("--plant", type=_plant, default=None, metavar="PLANT", help=PLANT_HELP)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,6 +132,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="tire linearization: along the previous plan (LTV, default) or at the current state")
     cc.add_argument("--realtime-tol", type=_positive, default=1e-8,
                     help="OSQP eps for the check (the realtime default is 1e-5; this compares formulations)")
+    cc.add_argument("--controller", type=_controller, default=None, metavar="CONTROLLER",
+                    help="check this controller's first move against the CFTOC on the problem it exposes (its "
+                         "ControlStep.problem) instead of the realtime QP's whole plan; " + CONTROLLER_HELP)
+    _add_plant(cc)
     cc.add_argument("--out-dir", default="out/crosscheck", help="folder for plots and CSV files")
     cc.set_defaults(handler="comparison.crosscheck")
 
@@ -123,6 +150,10 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("--set", action="append", metavar="SETTING=VALUE",
                     help="change an MPC setting for this run, e.g. R=120 (to see what a change moves)")
     rg.add_argument("--golden-dir", default=None, help="folder of golden tables (default: data/golden)")
+    rg.add_argument("--controller", type=_controller, default="realtime", metavar="CONTROLLER",
+                    help="controller whose closed loop is regressed (default realtime; others have their own "
+                         "table, <scenario>__<controller>.csv); " + CONTROLLER_HELP)
+    _add_plant(rg)
     rg.set_defaults(handler="comparison.regress")
 
     sw = sub.add_parser(
@@ -136,6 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: CPU count)")
     sw.add_argument("--out", default="results.parquet",
                     help="output Parquet dataset: a folder of part files, read with pandas.read_parquet(folder)")
+    sw.add_argument("--plant", type=_plant, default=None, metavar="PLANT",
+                    help="the plant of every run, overriding the sweep file's 'plant' and the scenarios' [plant]: "
+                         + PLANT_HELP.partition(": ")[2])
     sw.add_argument("--trajectories", action="store_true",
                     help="also keep every run's trajectory under OUT/_trajectories/<run_id>.parquet")
     sw.set_defaults(handler="comparison.sweep")
@@ -151,8 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Closed loop of one controller; prints its metrics, writes the trajectory "
                                     "CSV and the paper's plots.")
     ru.add_argument("scenario", help="scenario name or TOML path")
-    ru.add_argument("--controller", choices=CONTROLLERS,
-                    default="realtime", help="controller")
+    ru.add_argument("--controller", type=_controller, default="realtime", metavar="CONTROLLER",
+                    help=CONTROLLER_HELP + " (default realtime)")
+    _add_plant(ru)
     ru.add_argument("--steps", type=int, default=None, help="steps (default: the scenario's)")
     ru.add_argument("--noise", action="append", metavar="STATE=SD",
                     help="measurement noise standard deviation on a plant state, e.g. v_y=0.05")
@@ -166,8 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "RI, constraint and timing figures side by side with the closed-loop cost ratio to the "
                     "NMPC, the open-loop agreement of the realtime QP with the CFTOC, and write overlay plots.")
     co.add_argument("scenario", help="scenario name or TOML path")
-    co.add_argument("--controllers", nargs="+", default=["realtime", "cftoc", "nmpc"],
-                    choices=CONTROLLERS, help="controllers")
+    co.add_argument("--controllers", nargs="+", default=["realtime", "cftoc", "nmpc"], type=_controller,
+                    metavar="CONTROLLER", help="controllers (default realtime cftoc nmpc); each " + CONTROLLER_HELP)
+    _add_plant(co)
     co.add_argument("--steps", type=int, default=None, help="steps (default: the scenario's)")
     co.add_argument("--every", type=int, default=5, help="open-loop agreement on every k-th step (0: skip)")
     co.add_argument("--out-dir", default="out/compare", help="folder for plots and CSV")
@@ -177,11 +213,21 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Run 'compare' for each scenario and write a single HTML file with the "
                                     "tables and the plots inlined.")
     rp.add_argument("scenario", nargs="+", help="scenarios")
-    rp.add_argument("--controllers", nargs="+", default=["realtime", "cftoc", "nmpc"],
-                    choices=CONTROLLERS, help="controllers")
+    rp.add_argument("--controllers", nargs="+", default=["realtime", "cftoc", "nmpc"], type=_controller,
+                    metavar="CONTROLLER", help="controllers (default realtime cftoc nmpc); each " + CONTROLLER_HELP)
+    _add_plant(rp)
     rp.add_argument("--steps", type=int, default=None, help="steps (default: each scenario's)")
     rp.add_argument("--out", default="out/report.html", help="the HTML file")
     rp.set_defaults(handler="comparison.report")
+
+    cr = sub.add_parser(
+        "commonroad-vehicle", help="write a latstab vehicle file from a CommonRoad parameter set",
+        description="Build a latstab VHS vehicle file (each value with its source: cornering stiffness from the "
+                    "Pacejka coefficients at the static axle load, roll stiffness from the suspension and tire "
+                    "springs, ...) from a CommonRoad parameter set.  Needs the extra latstab[commonroad].")
+    cr.add_argument("vehicle", choices=("bmw_320i", "ford_escort", "vw_vanagon"), help="CommonRoad parameter set")
+    cr.add_argument("--out", default=None, help="file to write (default: print it)")
+    cr.set_defaults(handler="comparison.commonroad_cmd")
 
     sc = sub.add_parser("scenarios", help="list the shipped scenarios",
                         description="List the scenarios in data/scenarios with their vehicle and settings.")
@@ -201,7 +247,7 @@ def main(argv=None) -> int:
     module = importlib.import_module(args.handler)
     try:
         return module.run(args)
-    except (VehicleFileError, ScenarioFileError, ValueError, FileNotFoundError) as exc:
+    except (VehicleFileError, ScenarioFileError, ValueError, FileNotFoundError, ImportError) as exc:
         print(f"latstab {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into head and the like

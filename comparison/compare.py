@@ -22,19 +22,20 @@ from .closed_loop import run_closed_loop
 from .crosscheck import crosscheck
 from .metrics import closed_loop_cost, driven_xy, trajectory_metrics
 from .plotting import pyplot, save
-from .tables import format_frame
+from .tables import file_label, format_frame
 
 
 def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), steps=None, agreement_every=5,
-                        progress=None):
-    """Closed loops of several controllers; returns (metrics table, {name: trajectory}, agreement frame)."""
+                        progress=None, plant=None):
+    """Closed loops of several controllers on one plant (default the scenario's); returns
+    (metrics table, {name: trajectory}, agreement frame)."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     trajs, rows = {}, []
     n = steps or sc.steps
     for i, ctrl in enumerate(controllers):
         df = run_closed_loop(sc, ctrl, steps=n,
                              progress=(lambda d, t, l, i=i: progress(i * n + d, len(controllers) * n, l))
-                             if progress else None)
+                             if progress else None, plant=plant)
         trajs[ctrl] = df
         m = trajectory_metrics(df, sc)
         m["closed_loop_cost"] = closed_loop_cost(df, sc)
@@ -47,7 +48,7 @@ def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), ste
         table["cost_ratio_vs_nmpc"] = table.closed_loop_cost / table.closed_loop_cost["nmpc"]
     agreement = None
     if agreement_every:
-        agreement, _ = crosscheck(sc, steps=n, every=agreement_every)
+        agreement, _ = crosscheck(sc, steps=n, every=agreement_every, plant=plant)
     return table, trajs, agreement
 
 
@@ -104,11 +105,17 @@ def plot_comparison(sc, trajs: dict, out_dir: Path) -> list[Path]:
         for a in axes:
             a.grid(alpha=0.3)
         paths.append(save(fig, out_dir / "yaw_rate_wheel_speeds.png"))
+    all_t = np.concatenate([df.solve_time.iloc[1:].to_numpy(dtype=float) for df in trajs.values()])
+    all_t = all_t[np.isfinite(all_t) & (all_t > 0)]
+    if not all_t.size:          # no controller timed its solves (a user's may not)
+        return paths
     fig, ax = plt.subplots(figsize=(8, 3.5))
-    all_t = np.concatenate([df.solve_time.iloc[1:].to_numpy() for df in trajs.values()])
-    bins = np.logspace(np.log10(max(all_t.min(), 1e-5)), np.log10(all_t.max()), 40)
+    bins = np.logspace(np.log10(max(all_t.min(), 1e-5)), np.log10(max(all_t.max(), 2e-5)), 40)
     for name, df in trajs.items():
-        ax.hist(df.solve_time.iloc[1:], bins=bins, alpha=0.6, label=name)
+        st = df.solve_time.iloc[1:].to_numpy(dtype=float)
+        st = st[np.isfinite(st) & (st > 0)]
+        if st.size:
+            ax.hist(st, bins=bins, alpha=0.6, label=name)
     ax.set_xscale("log")
     ax.set(xlabel="solve time per step [s]", ylabel="steps", title=f"{sc.name}: solve times")
     ax.legend()
@@ -119,7 +126,7 @@ def plot_comparison(sc, trajs: dict, out_dir: Path) -> list[Path]:
 COLUMNS = ["max_abs_e_y", "rms_e_y", "checkpoint_error_1", "checkpoint_error_2", "rms_yaw_error",
            "max_abs_alpha", "max_abs_RI", "violations_rear_slip", "worst_rear_slip", "violations_yaw_rate",
            "worst_yaw_rate", "violations_RI", "closed_loop_cost", "cost_ratio_vs_nmpc", "solve_p50_ms",
-           "solve_p99_ms", "solve_max_ms", "not_optimal"]
+           "solve_p99_ms", "solve_max_ms", "not_optimal", "run_status", "diverged_at_t"]
 
 
 def run(args) -> int:
@@ -127,10 +134,11 @@ def run(args) -> int:
     sc = load_scenario(args.scenario)
     bar = Progress(f"compare {sc.name}")
     table, trajs, agreement = compare_controllers(sc, tuple(args.controllers), args.steps, args.every,
-                                                  progress=bar.update)
+                                                  progress=bar.update, plant=args.plant)
     bar.close()
     cols = [c for c in COLUMNS if c in table]
-    print(format_frame(table[cols].T, f"{sc.name}: closed loop on the nonlinear plant", 4))
+    plant_name = next(iter(trajs.values())).attrs["plant"]
+    print(format_frame(table[cols].T, f"{sc.name}: closed loop on the {plant_name} plant", 4))
     if agreement is not None:
         ok = agreement[(agreement.reference_status == "optimal") & (agreement.realtime_status == "optimal")]
         print(f"\nopen-loop agreement, realtime QP vs CFTOC on {len(agreement)} of the realtime run's problems: "
@@ -139,6 +147,6 @@ def run(args) -> int:
     paths = plot_comparison(sc, trajs, out)
     table.to_csv(out / "metrics.csv")
     for name, df in trajs.items():
-        df.to_csv(out / f"trajectory_{name}.csv")
+        df.to_csv(out / f"trajectory_{file_label(name)}.csv")
     print(f"wrote {', '.join(str(p) for p in paths)}, metrics.csv and trajectory_*.csv in {out}")
     return 0

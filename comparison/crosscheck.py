@@ -6,6 +6,12 @@ sampled step's :class:`vehicle.problem.MPCProblem` is solved again by the
 reference CFTOC, and the two plans are compared: the largest input difference
 scaled by each input's bound range, and the relative cost gap.  Tolerances:
 1e-5 and 1e-6 (issue 4).  Tables go to stdout, plots to PNG files.
+
+Any other controller (``controller=``, CLI ``--controller``, a user's ``module:attr``
+among them) is checked by its first move: where its :class:`ControlStep` exposes the
+problem it solved (``problem``, an :class:`vehicle.problem.MPCProblem`, and ``u_plan``),
+that problem is solved by the CFTOC and the first decisions compared; steps without a
+problem are listed as ``not exposed``.  Any plant of the interface may be driven.
 """
 from __future__ import annotations
 
@@ -25,6 +31,18 @@ DU_TOL = 1e-5
 COST_TOL = 1e-6
 
 
+class Recorder:
+    """Any controller, keeping each step's ControlStep."""
+
+    def __init__(self, inner):
+        self.inner, self.name, self.record = inner, getattr(inner, "name", "controller"), []
+
+    def step(self, x, W0, x_ref, **ref):
+        out = self.inner.step(x, W0, x_ref, **ref)
+        self.record.append(out)
+        return out
+
+
 class RecordingController(RealtimeController):
     """The realtime controller, keeping each step's problem and plan."""
 
@@ -39,12 +57,23 @@ class RecordingController(RealtimeController):
         return out
 
 
-def compare_step(problem, u_rt: np.ndarray, cost_rt: float, reference) -> dict:
-    """Agreement of one realtime plan with the reference solve of the same problem."""
+def compare_step(problem, u_rt: np.ndarray, cost_rt: float, reference, first_move: bool = False) -> dict:
+    """Agreement of one plan (``first_move``: its first decisions only) with the reference solve of
+    the same problem."""
+    if problem is None or u_rt is None:
+        return {"du_scaled": np.nan, "du0_scaled": np.nan, "cost_gap": np.nan, "cost_realtime": cost_rt,
+                "cost_reference": np.nan, "reference_status": "not exposed",
+                "reference_message": "the controller's step exposes no problem", "reference_iterations": 0,
+                "reference_time": np.nan}
     sol = reference.solve(problem)
     span = np.maximum(problem.u_ub - problem.u_lb, 1e-12)
-    du = np.abs(u_rt - sol.u) / span
-    gap = abs(cost_rt - sol.cost) / max(abs(sol.cost), 1e-12)
+    u_rt = np.asarray(u_rt, float)
+    if first_move:
+        du = np.abs(u_rt.reshape(-1, problem.m)[:1] - sol.u[:1]) / span
+        gap = np.nan
+    else:
+        du = np.abs(u_rt - sol.u) / span
+        gap = abs(cost_rt - sol.cost) / max(abs(sol.cost), 1e-12)
     return {"du_scaled": float(du.max()), "du0_scaled": float(du[0].max()), "cost_gap": gap,
             "cost_realtime": cost_rt, "cost_reference": sol.cost, "reference_status": sol.status,
             "reference_message": sol.message, "reference_iterations": sol.iterations,
@@ -52,12 +81,15 @@ def compare_step(problem, u_rt: np.ndarray, cost_rt: float, reference) -> dict:
 
 
 def crosscheck(scenario, steps: int | None = None, every: int = 1, linearization: str = "trajectory",
-               realtime_tol: float = 1e-8, progress=None) -> tuple[pd.DataFrame, pd.DataFrame]:
+               realtime_tol: float = 1e-8, progress=None, controller=None,
+               plant=None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Closed loop of the realtime MPC, each sampled step re-solved by the CFTOC.
 
     ``realtime_tol`` is OSQP's eps for this check: it compares formulations,
     so both solvers run tight (at the realtime default 1e-5, polished OSQP
     agrees to ~2e-5 of an input's range on the worst Dallara step).
+    ``controller`` (a name, ``module:attr`` or object): check that controller's first
+    moves instead of the realtime QP's plans; ``plant``: the plant driven.
 
     Returns
     -------
@@ -66,25 +98,33 @@ def crosscheck(scenario, steps: int | None = None, every: int = 1, linearization
     """
     from reference.cftoc import CFTOC
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
-    settings = dataclasses.replace(sc.settings, linearization=linearization)
-    ctrl = RecordingController(sc.vehicle, settings, tol=realtime_tol)
+    first_move = controller is not None
+    if first_move:
+        from .controllers import make_controller
+        ctrl = Recorder(make_controller(controller, sc) if isinstance(controller, str) else controller)
+    else:
+        sc = sc.replace(settings=dataclasses.replace(sc.settings, linearization=linearization))
+        ctrl = RecordingController(sc.vehicle, sc.settings, tol=realtime_tol)
     n = steps or sc.steps
     total = n + len(range(0, n, every))
-    traj = run_closed_loop(sc.replace(settings=settings), ctrl, steps=n,
+    traj = run_closed_loop(sc, ctrl, steps=n, plant=plant,
                            progress=(lambda d, t, l: progress(d, total, l)) if progress else None)
+    n = len(ctrl.record)          # a diverged run ends early
     ref = CFTOC()
     rows = []
     for i, k in enumerate(range(0, n, every)):
         rec = ctrl.record[k]
         row = {"step": k, "t": k * sc.dt, "realtime_status": rec.status, "realtime_flags": ",".join(rec.flags),
                "realtime_step_time": rec.step_time, "realtime_solve_time": rec.solve_time,
-               "time_invariant": bool(rec.problem.info.get("time_invariant"))}
-        row.update(compare_step(rec.problem, rec.u_plan, rec.cost, ref))
+               "time_invariant": bool(rec.problem.info.get("time_invariant")) if rec.problem is not None else False}
+        row.update(compare_step(rec.problem, rec.u_plan, rec.cost, ref, first_move))
         rows.append(row)
         if progress:
             progress(n + i + 1, total, f"{sc.name} cftoc")
     per = pd.DataFrame(rows).set_index("step")
-    per.attrs.update({"scenario": sc.name, "linearization": linearization, "realtime_tol": realtime_tol})
+    per.attrs.update({"scenario": sc.name, "linearization": linearization, "realtime_tol": realtime_tol,
+                      "controller": ctrl.name, "first_move": first_move, "plant": traj.attrs["plant"],
+                      "run_status": traj.attrs["status"]})
     return per, traj
 
 
@@ -104,7 +144,13 @@ def summarize(per: pd.DataFrame) -> pd.DataFrame:
         "cftoc_p50_ms": per.reference_time.median() * 1e3,
         "cftoc_p99_ms": per.reference_time.quantile(0.99) * 1e3,
     }
-    row["agree"] = bool(len(ok) == len(per) and row["max_du_scaled"] <= DU_TOL and row["max_cost_gap"] <= COST_TOL)
+    if per.attrs.get("first_move"):
+        row.update(controller=per.attrs["controller"], max_du0_scaled=ok.du0_scaled.max() if len(ok) else np.nan,
+                   not_exposed=int((per.reference_status == "not exposed").sum()))
+        row["agree"] = bool(len(ok) == len(per) and row["max_du0_scaled"] <= DU_TOL)
+    else:
+        row["agree"] = bool(len(ok) == len(per) and row["max_du_scaled"] <= DU_TOL and row["max_cost_gap"] <= COST_TOL)
+    row["agree"] = row["agree"] and per.attrs.get("run_status", "completed") == "completed"
     return pd.DataFrame([row]).set_index("scenario")
 
 
@@ -124,15 +170,20 @@ def plot(per: pd.DataFrame, traj: pd.DataFrame, out_dir: Path) -> list[Path]:
     ax.legend(fontsize=8)
     paths.append(save(fig, out_dir / "agreement.png"))
 
-    fig, ax = plt.subplots(figsize=(8, 4))
-    bins = np.logspace(np.log10(max(min(per.realtime_step_time.min(), per.reference_time.min()), 1e-5)),
-                       np.log10(max(per.realtime_step_time.max(), per.reference_time.max())), 40)
-    ax.hist(per.realtime_step_time, bins=bins, alpha=0.7, label="realtime step (linearize+condense+solve)")
-    ax.hist(per.reference_time, bins=bins, alpha=0.7, label="CFTOC Ipopt solve")
-    ax.set_xscale("log")
-    ax.set(xlabel="seconds", ylabel="steps", title=f"{name}: time per step")
-    ax.legend(fontsize=8)
-    paths.append(save(fig, out_dir / "timing.png"))
+    times = {label: col.to_numpy(dtype=float) for label, col in
+             ((f"{per.attrs.get('controller', 'realtime')} step", per.realtime_step_time),
+              ("CFTOC Ipopt solve", per.reference_time))}
+    times = {k: v[np.isfinite(v) & (v > 0)] for k, v in times.items()}
+    if all(v.size for v in times.values()):
+        fig, ax = plt.subplots(figsize=(8, 4))
+        lo = max(min(v.min() for v in times.values()), 1e-5)
+        bins = np.logspace(np.log10(lo), np.log10(max(max(v.max() for v in times.values()), 2 * lo)), 40)
+        for label, v in times.items():
+            ax.hist(v, bins=bins, alpha=0.7, label=label)
+        ax.set_xscale("log")
+        ax.set(xlabel="seconds", ylabel="steps", title=f"{name}: time per step")
+        ax.legend(fontsize=8)
+        paths.append(save(fig, out_dir / "timing.png"))
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     if "steer_fl" in traj and traj["steer_fl"].abs().max() > 0:
@@ -167,7 +218,7 @@ def run(args) -> int:
     for name in args.scenario:
         bar = Progress(f"crosscheck {name}")
         per, traj = crosscheck(name, args.steps, args.every, args.linearization, args.realtime_tol,
-                               progress=bar.update)
+                               progress=bar.update, controller=args.controller, plant=args.plant)
         bar.close()
         summaries.append(summarize(per))
         out = Path(args.out_dir) / per.attrs["scenario"]
@@ -179,8 +230,9 @@ def run(args) -> int:
                                   "reference_iterations"]], f"\n{name}: the three least-agreeing steps", 3))
         print(f"wrote {', '.join(str(p) for p in paths)} and {out / 'crosscheck.csv'}")
     table = pd.concat(summaries)
-    print(format_frame(table, "\nrealtime (condensed QP: exact methods, else OSQP) vs reference (Pyomo CFTOC, Ipopt) "
-                              "on identical problems", 3))
+    what = (f"{args.controller}'s first move" if args.controller
+            else "realtime (condensed QP: exact methods, else OSQP)")
+    print(format_frame(table, f"\n{what} vs reference (Pyomo CFTOC, Ipopt) on identical problems", 3))
     print(f"tolerances: max |du|/range <= {DU_TOL:g}, relative cost gap <= {COST_TOL:g}; "
           f"OSQP eps {args.realtime_tol:g} (polished), Ipopt tol 1e-8")
     bad = table[~table.agree]

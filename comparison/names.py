@@ -6,3 +6,6 @@
 #: ``realtime-osqp-only`` is the realtime controller with OSQP alone: no exact shortcuts (unconstrained
 #: optimum, dual and previous active set) and no qpOASES rescue, as the paper solved it.
 CONTROLLERS = ("realtime", "realtime-trajectory", "realtime-qpoases", "realtime-osqp-only", "cftoc", "nmpc")
+
+#: Plant kinds by name (:func:`comparison.plants.make_plant`); a user's plant is ``module:attr``.
+PLANTS = ("latstab", "commonroad-mb", "commonroad-std", "commonroad-st")

@@ -14,7 +14,7 @@ from vehicle.scenarios import parse_plant
 
 from .plugins import load_object
 
-PLANT_KINDS = ("latstab", "commonroad-mb", "commonroad-std", "commonroad-st")
+from .names import PLANTS as PLANT_KINDS  # noqa: E402,F401
 
 
 def plant_spec(scenario, plant=None) -> dict:

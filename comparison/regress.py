@@ -10,7 +10,10 @@ loose only where solver tolerances enter.  Timings are not regressed (the
 machines are noisy; see BENCHMARKS.md).
 
 ``latstab regress --update`` rewrites the tables on purpose; review the
-diff before committing it.
+diff before committing it.  ``--controller`` and ``--plant`` regress another
+controller (a user's ``module:attr`` too) or plant; each combination has its own
+table, ``<scenario>__<controller>__<plant>.csv`` (the defaults, realtime and the
+scenario's plant, leave their part out).
 """
 from __future__ import annotations
 
@@ -25,7 +28,7 @@ from vehicle.scenarios import load_scenario
 from .closed_loop import run_closed_loop
 from .crosscheck import crosscheck
 from .metrics import trajectory_metrics
-from .tables import format_frame
+from .tables import file_label, format_frame
 
 #: The CI-sized subset: scenario -> closed-loop steps.
 SUITE = {
@@ -59,8 +62,17 @@ def _tolerance(metric: str) -> tuple[float, float]:
     return (1e-6, 1e-4)
 
 
-def compute(scenario: str, steps: int, settings_changes: dict | None = None) -> pd.DataFrame:
-    """The metric table of one scenario (realtime closed loop + cross-check on a sample of steps)."""
+def golden_name(scenario: str, controller: str = "realtime", plant: str | None = None) -> str:
+    """The golden table's file name of a scenario, controller and plant."""
+    parts = [scenario] + ([file_label(controller)] if controller != "realtime" else []) \
+        + ([file_label(plant)] if plant else [])
+    return "__".join(parts) + ".csv"
+
+
+def compute(scenario: str, steps: int, settings_changes: dict | None = None, controller: str = "realtime",
+            plant=None) -> pd.DataFrame:
+    """The metric table of one scenario: the controller's closed loop (and, for the realtime
+    controller, the cross-check with the CFTOC on a sample of steps)."""
     import dataclasses
     sc = load_scenario(scenario)
     if settings_changes:
@@ -69,11 +81,12 @@ def compute(scenario: str, steps: int, settings_changes: dict | None = None) -> 
             old = getattr(sc.settings, key)
             changes[key] = tuple(np.broadcast_to(val, (len(old),)).astype(float)) if isinstance(old, tuple) else val
         sc = sc.replace(settings=dataclasses.replace(sc.settings, **changes))
-    df = run_closed_loop(sc, "realtime", steps=steps)
+    df = run_closed_loop(sc, controller, steps=steps, plant=plant)
     m = trajectory_metrics(df, sc)
-    per, _ = crosscheck(sc, steps=min(steps, 20), every=5)
-    m["crosscheck_max_du_scaled"] = float(per.du_scaled.max())
-    m["crosscheck_max_cost_gap"] = float(per.cost_gap.max())
+    if controller == "realtime":
+        per, _ = crosscheck(sc, steps=min(steps, 20), every=5, plant=plant)
+        m["crosscheck_max_du_scaled"] = float(per.du_scaled.max())
+        m["crosscheck_max_cost_gap"] = float(per.cost_gap.max())
     rows = [{"metric": k, "value": v, "abs_tol": _tolerance(k)[0], "rel_tol": _tolerance(k)[1]} for k, v in m.items()
             if not isinstance(v, str)]
     return pd.DataFrame(rows).set_index("metric")
@@ -109,9 +122,9 @@ def run(args) -> int:
     bar = Progress("regress")
     for i, name in enumerate(names):
         steps = args.steps or SUITE.get(name, load_scenario(name).steps)
-        new = compute(name, steps, changes or None)
+        new = compute(name, steps, changes or None, args.controller, args.plant)
         bar.update(i + 1, len(names), name)
-        path = out_dir / f"{name}.csv"
+        path = out_dir / golden_name(name, args.controller, args.plant)
         if args.update:
             out_dir.mkdir(parents=True, exist_ok=True)
             new.to_csv(path, float_format="%.10g")

@@ -23,13 +23,13 @@ def _img(path: Path) -> str:
 
 
 def build_report(scenarios, controllers=("realtime", "cftoc", "nmpc"), steps=None, work_dir=Path("out/report"),
-                 progress=None) -> str:
+                 progress=None, plant=None) -> str:
     """The report's HTML text (images inlined)."""
     parts = ["<h1>latstab: realtime MPC vs Pyomo/Ipopt reference</h1>",
              f'<p class="note">{_dt.datetime.now().isoformat(timespec="seconds")}; {html.escape(machine())}</p>']
     for name in scenarios:
         sc = load_scenario(name)
-        table, trajs, agreement = compare_controllers(sc, controllers, steps, progress=progress)
+        table, trajs, agreement = compare_controllers(sc, controllers, steps, progress=progress, plant=plant)
         cols = [c for c in COLUMNS if c in table]
         parts.append(f"<h2>{html.escape(sc.name)}</h2><p>{html.escape(sc.description)}</p>")
         parts.append(table[cols].T.to_html(float_format=lambda v: f"{v:.4g}"))
@@ -48,7 +48,7 @@ def build_report(scenarios, controllers=("realtime", "cftoc", "nmpc"), steps=Non
 def run(args) -> int:
     from .progress import Progress
     bar = Progress("report")
-    text = build_report(args.scenario, tuple(args.controllers), args.steps, progress=bar.update)
+    text = build_report(args.scenario, tuple(args.controllers), args.steps, progress=bar.update, plant=args.plant)
     bar.close()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

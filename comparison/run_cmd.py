@@ -10,7 +10,7 @@ from vehicle.scenarios import load_scenario
 from .closed_loop import run_closed_loop
 from .compare import plot_comparison
 from .metrics import closed_loop_cost, trajectory_metrics
-from .tables import format_frame
+from .tables import file_label, format_frame
 
 
 def run(args) -> int:
@@ -19,16 +19,20 @@ def run(args) -> int:
     bar = Progress(f"run {sc.name}")
     noise = dict(item.split("=") for item in (args.noise or []))
     df = run_closed_loop(sc, args.controller, steps=args.steps, noise={k: float(v) for k, v in noise.items()},
-                         seed=args.seed, progress=bar.update)
+                         seed=args.seed, progress=bar.update, plant=args.plant)
     bar.close()
+    label = df.attrs["controller"]
     m = trajectory_metrics(df, sc)
     m["closed_loop_cost"] = closed_loop_cost(df, sc)
     m["solve_p50_ms"] = df.solve_time.median() * 1e3
     m["solve_max_ms"] = df.solve_time.max() * 1e3
-    print(format_frame(pd.Series(m, name=args.controller).to_frame(), f"{sc.name}, {args.controller}", 5))
+    print(format_frame(pd.Series(m, name=label).to_frame(), f"{sc.name}, {label} on {df.attrs['plant']}", 5))
+    if df.attrs["status"] == "diverged":
+        print(f"DIVERGED at t = {df.attrs['diverged_at_t']:.2f} s (step {df.attrs['diverged_at_step']}): "
+              f"{df.attrs['diverged_reason']}")
     out = Path(args.out_dir) / sc.name
-    paths = plot_comparison(sc, {args.controller: df}, out)
-    path = out / f"trajectory_{args.controller}.csv"
+    paths = plot_comparison(sc, {label: df}, out)
+    path = out / f"trajectory_{file_label(label)}.csv"
     df.to_csv(path)
     print(f"wrote {path} and {', '.join(str(p) for p in paths)}")
-    return 0
+    return 1 if df.attrs["status"] == "diverged" else 0

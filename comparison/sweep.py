@@ -15,6 +15,10 @@ optional ``steps``, and a design:
 
 ``scenario`` may itself be a grid key (a list of scenario names); without
 ``steps`` each run takes its scenario's own step count (one lap on the oval).
+``controllers`` may name a user's controller as ``module:attr``; ``plant`` (top
+level, or a grid key with a list) picks the plant of every run (a kind or a
+user's ``module:attr``; default each scenario's ``[plant]``), and ``--plant``
+overrides it.
 
 Each run gets a stable ``run_id`` (a hash of its parameters), so a sweep
 can be resumed: rows already in the output are skipped.  Runs execute as
@@ -51,7 +55,7 @@ class SweepFileError(ValueError):
 
 
 def _check_key(path, key):
-    if key == "scenario":
+    if key in ("scenario", "plant"):
         return
     kind, _, name = key.partition(".")
     if kind not in _KEY_KINDS or not name:
@@ -72,7 +76,15 @@ def run_id(params: dict) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
-def load_sweep(path) -> dict:
+def _check_plant(path, key, value):
+    from vehicle.scenarios import ScenarioFileError, parse_plant
+    try:
+        parse_plant(value, path, key)
+    except ScenarioFileError as exc:
+        raise SweepFileError(path, key, exc.reason) from None
+
+
+def load_sweep(path, plant: str | None = None) -> dict:
     """Parse and validate a sweep file; returns ``{"name", "scenario", "controllers", "steps", "runs"}``."""
     from importlib import resources
     p = Path(str(path))
@@ -84,7 +96,7 @@ def load_sweep(path) -> dict:
         raw = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise SweepFileError(p, None, f"not valid TOML: {exc}") from None
-    known = {"name", "description", "scenario", "controllers", "steps", "grid", "random", "fixed", "seed"}
+    known = {"name", "description", "scenario", "controllers", "steps", "grid", "random", "fixed", "seed", "plant"}
     for key in raw:
         if key not in known:
             raise SweepFileError(p, key, f"unknown key; expected {sorted(known)}")
@@ -94,14 +106,25 @@ def load_sweep(path) -> dict:
     base = load_scenario(raw["scenario"])
     controllers = raw.get("controllers", ["realtime"])
     from .controllers import CONTROLLERS
-    if not isinstance(controllers, list) or not controllers or any(c not in CONTROLLERS for c in controllers):
-        raise SweepFileError(p, "controllers", f"must be a list from {CONTROLLERS}, got {controllers!r}")
+    if not isinstance(controllers, list) or not controllers or any(
+            not isinstance(c, str) or (c not in CONTROLLERS and ":" not in c) for c in controllers):
+        raise SweepFileError(p, "controllers", f"must be a list from {CONTROLLERS} or module:attr, got {controllers!r}")
+    for c in controllers:
+        if ":" in c:
+            from .plugins import PluginError, load_object
+            try:
+                load_object(c, "controller")
+            except PluginError as exc:
+                raise SweepFileError(p, "controllers", str(exc)) from None
     steps = raw.get("steps")   # None: each run's scenario's own step count
     if steps is not None and (not isinstance(steps, int) or steps < 1):
         raise SweepFileError(p, "steps", f"must be a positive integer, got {steps!r}")
     fixed = dict(raw.get("fixed", {}))
     for key in fixed:
         _check_key(p, key)
+    if plant is not None or "plant" in raw:
+        fixed["plant"] = plant if plant is not None else raw["plant"]
+        _check_plant(p, "plant" if plant is None else "--plant", fixed["plant"])
     designs = []
     grid = dict(raw.get("grid", {}))
     for key, values in grid.items():
@@ -114,6 +137,11 @@ def load_sweep(path) -> dict:
                     load_scenario(name)
                 except ValueError as exc:
                     raise SweepFileError(p, "grid.scenario", str(exc)) from None
+        if key == "plant":
+            if plant is not None:
+                raise SweepFileError(p, "grid.plant", "--plant overrides the plant; drop one of them")
+            for value in values:
+                _check_plant(p, "grid.plant", value)
     if grid:
         keys = sorted(grid)
         designs += [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
@@ -162,7 +190,7 @@ def execute_run(params: dict, with_trajectory: bool = False):
         run_changes, ctrl_changes, plant_scale = {}, {}, {}
         for key, val in params.items():
             kind, dot, name = key.partition(".")
-            if not dot:  # run_id, scenario, controller, steps
+            if not dot:  # run_id, scenario, controller, steps, plant
                 continue
             if kind == "run":
                 run_changes[name] = val
@@ -177,13 +205,19 @@ def execute_run(params: dict, with_trajectory: bool = False):
         sc = sc.replace(**run_changes)
         plant = sc.vehicle.replace(**{k: getattr(sc.vehicle, k) * f for k, f in plant_scale.items()}) \
             if plant_scale else None
-        df = run_closed_loop(sc, params["controller"], steps=params["steps"], plant_params=plant)
+        df = run_closed_loop(sc, params["controller"], steps=params["steps"], plant_params=plant,
+                             plant=params.get("plant"))
         row.update(trajectory_metrics(df, sc))
-        row["within_margins"] = bool(row["violations_rear_slip"] == 0 and row["violations_RI"] == 0
-                                     and row["max_abs_alpha"] <= 0.1 and row["not_optimal"] == 0)
+        # RI counts where the plant reports it (NaN: a single-track plant has no roll)
+        ri_ok = bool(np.isnan(row["violations_RI"]) or row["violations_RI"] == 0)
+        row["within_margins"] = bool(row["violations_rear_slip"] == 0 and ri_ok and row["max_abs_alpha"] <= 0.1
+                                     and row["not_optimal"] == 0)
         row[TIMING_PREFIX + "step_p50_ms"] = float(df.step_time.median() * 1e3)
         row[TIMING_PREFIX + "step_max_ms"] = float(df.step_time.max() * 1e3)
         row["status"], row["error"] = "ok", ""
+        if df.attrs["status"] == "diverged":
+            row["status"] = "diverged"
+            row["error"] = f"diverged at t = {df.attrs['diverged_at_t']:.2f} s: {df.attrs['diverged_reason']}"
     except Exception as exc:  # noqa: BLE001 - a failed run is a row, never the end of the sweep
         row["status"], row["error"] = "error", f"{type(exc).__name__}: {exc}"
     row[TIMING_PREFIX + "run_s"] = time.perf_counter() - t0
@@ -236,14 +270,15 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
     ``<out>/_trajectories/<run_id>.parquet`` (written before its row, so a row
     implies its trajectory).
 
-    Returns counts: ``{"total", "skipped", "ran", "errors"}``.
+    Returns counts: ``{"total", "skipped", "ran", "errors", "diverged"}``.
     """
     from dask.distributed import Client, LocalCluster, as_completed
     spec = load_sweep(sweep) if not isinstance(sweep, dict) else sweep
     out = Path(out)
     done = done_ids(out)
     todo = [r for r in spec["runs"] if r["run_id"] not in done]
-    counts = {"total": len(spec["runs"]), "skipped": len(spec["runs"]) - len(todo), "ran": 0, "errors": 0}
+    counts = {"total": len(spec["runs"]), "skipped": len(spec["runs"]) - len(todo), "ran": 0, "errors": 0,
+              "diverged": 0}
     if not todo:
         return counts
     cluster = None
@@ -270,7 +305,8 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
                 write_trajectory(out, row["run_id"], traj)
             write_row(out, row)
             counts["ran"] += 1
-            counts["errors"] += row.get("status") != "ok"
+            counts["errors"] += row.get("status") == "error"
+            counts["diverged"] += row.get("status") == "diverged"
             if progress:
                 progress(counts["skipped"] + counts["ran"], counts["total"], row["run_id"])
     finally:
@@ -282,7 +318,7 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
 
 def run(args) -> int:
     from .progress import Progress
-    spec = load_sweep(args.sweep)
+    spec = load_sweep(args.sweep, plant=args.plant)
     bar = Progress(f"sweep {spec['name']}")
     t0 = time.perf_counter()
     counts = run_sweep(spec, args.out, args.scheduler, args.workers, progress=bar.update,
@@ -291,5 +327,5 @@ def run(args) -> int:
     wall = time.perf_counter() - t0
     rate = counts["ran"] / wall * 60 if counts["ran"] else 0.0
     print(f"{spec['name']}: {counts['total']} runs, {counts['skipped']} already done, {counts['ran']} ran "
-          f"({counts['errors']} errors) in {wall:.1f} s ({rate:.1f} runs/min); rows in {args.out}")
+          f"({counts['errors']} errors, {counts.get('diverged', 0)} diverged) in {wall:.1f} s ({rate:.1f} runs/min); rows in {args.out}")
     return 0

@@ -23,3 +23,8 @@ def format_frame(df: pd.DataFrame, title: str | None = None, digits: int = 5) ->
         return str(v)
     text = df.to_string(formatters={c: fmt for c in df.columns})
     return f"{title}\n{text}" if title else text
+
+
+def file_label(name: str) -> str:
+    """A controller or plant name as a file-name part (``module:attr`` -> ``module-attr``)."""
+    return "".join(c if c.isalnum() or c in "-_." else "-" for c in name)

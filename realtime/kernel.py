@@ -200,13 +200,13 @@ def _stage_constants(p, tire):
     return dp, code[0], index
 
 
-@lru_cache(maxsize=256)
-def _stage_options(struct, kind: int, wheels: bool) -> tuple:
-    """(iopt with and without caps, output size, slices of the output, addresses of the structure's
-    arrays) of a model structure, tire law and plant (with wheel states or not)."""
-    st = struct.states
+@lru_cache(maxsize=64)
+def _stage_options(st: tuple, col_v: int, col_r: int, col_omega: int, slip_law: bool, kind: int,
+                   wheels: bool) -> tuple:
+    """(iopt with and without caps, output size, slices of the output) of a model structure's layout
+    (states, columns, slip law), tire law and plant (with wheel states or not)."""
     n = len(st)
-    iopt = np.array([n, struct.col_v, struct.col_r, struct.col_omega, int(struct.slip_law), kind, 0,
+    iopt = np.array([n, col_v, col_r, col_omega, int(slip_law), kind, 0,
                      st.index("phi"), st.index("phi_dot"), int(wheels)], dtype=np.int32)
     with_caps = iopt.copy()
     with_caps[6] = 1
@@ -215,9 +215,7 @@ def _stage_options(struct, kind: int, wheels: bool) -> tuple:
     sizes = [n * n, 8 * n, n, n, n, n * n, 8 * n, n, 28, 12]
     ends = np.cumsum(sizes).tolist()
     cuts = [slice(e - s, e) for s, e in zip(sizes, ends)]
-    arrays = (struct.A_struct, struct.BL, struct.T_fixed, struct.E_direct, struct.C_phi, struct.C_kappa)
-    # the structure is cached and read-only: its addresses hold as long as this entry does
-    return iopt, with_caps, ends[-1], cuts, tuple(a.ctypes.data for a in arrays)
+    return iopt, with_caps, ends[-1], cuts
 
 
 def stage(p, settings, plant_x, W0, tire, bank: float = 0.0, x0=None):
@@ -240,7 +238,11 @@ def stage(p, settings, plant_x, W0, tire, bank: float = 0.0, x0=None):
     u = float(x[index[0]])
     struct = _vehicle().model_structure(p, u, settings.variant, settings.path_model)
     wheels = index.size > 5
-    iopt, iopt_caps, size, cuts, addr = _stage_options(struct, kind, wheels)
+    iopt, iopt_caps, size, cuts = _stage_options(struct.states, struct.col_v, struct.col_r, struct.col_omega,
+                                                 struct.slip_law, kind, wheels)
+    # the structure's read-only arrays, alive while ``struct`` is
+    addr = tuple(a.ctypes.data for a in (struct.A_struct, struct.BL, struct.T_fixed, struct.E_direct, struct.C_phi,
+                                         struct.C_kappa))
     dp = dp0.copy()
     dp[:index.size] = x[index]
     W0 = np.asarray(W0, dtype=float)

@@ -49,7 +49,9 @@ driving each model through a steady left turn (tested in tests/vehicle):
 
 Start.  ``init_mb`` is not an equilibrium (the suspension and tires spring from their
 static guess).  The MB state is settled for ``settle_time`` [s] at the start speed and
-steer before t = 0 and its pose then reset to the start's.
+steer before t = 0 and its pose then reset to the start's.  Its heave settles; in
+straight running the MB keeps a small lateral limit cycle of its own (roll rate about
+0.03 rad/s, v_y about 0.03 m/s, the same with RK4 at 0.5, 1 and 2 ms).
 """
 from __future__ import annotations
 

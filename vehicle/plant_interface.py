@@ -116,8 +116,8 @@ def divergence(measured: dict) -> str:
 
 
 def check_plant(plant, where: str = "plant") -> None:
-    """Raise TypeError naming what a plant object lacks of the interface."""
+    """Raise ValueError naming what a plant object lacks of the interface."""
     missing = [m for m in ("reset", "step", "measure", "report") if not callable(getattr(plant, m, None))]
     if missing:
-        raise TypeError(f"{where}: {type(plant).__name__} lacks {', '.join(missing)} of the plant interface "
+        raise ValueError(f"{where}: {type(plant).__name__} lacks {', '.join(missing)} of the plant interface "
                         "(reset, step, measure, report; see vehicle.plant_interface)")

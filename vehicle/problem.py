@@ -307,8 +307,8 @@ def _constraint_rows(p: VehicleParams, settings: MPCSettings, states: tuple, u: 
 
 
 @lru_cache(maxsize=64)
-def _static(p: VehicleParams, settings: MPCSettings, states: tuple, u: float) -> dict:
-    """What a step's problem takes from the settings and the speed alone, built once (read-only)."""
+def _settings_static(p: VehicleParams, settings: MPCSettings, states: tuple) -> dict:
+    """What a step's problem takes from the settings alone, built once (read-only)."""
     decisions, G = decision_map(settings)
     n, m = len(states), G.shape[1]
     if len(settings.Q) != n:
@@ -321,27 +321,50 @@ def _static(p: VehicleParams, settings: MPCSettings, states: tuple, u: float) ->
         P = Q.copy() if settings.P == "Q" else None        # "dare" depends on the step's model
     else:
         P = np.diag(np.asarray(settings.P, float))
-    H, h_lb, h_ub, names = _constraint_rows(p, settings, states, u)
-    if settings.constraint_margin:
-        mid, half = (h_lb + h_ub) / 2, (h_ub - h_lb) / 2 * (1 - settings.constraint_margin)
-        h_lb, h_ub = mid - half, mid + half
-    scale = np.maximum(np.maximum(np.abs(h_lb), np.abs(h_ub)), 1e-9)
     # decision i moves actuator w_index[i] (a tied steer: the left one's value is W0's reference);
     # absolute bounds Q_min..Q_max or -delta_max..delta_max; torque decisions' rows and wheels
     w_index = np.array([int(np.argmax(G[:, i])) for i in range(m)])
     torque = np.array([d.startswith("torque_") for d in decisions])
     lo_abs = np.where(torque, p.Q_min, -p.delta_max)
     hi_abs = np.where(torque, p.Q_max, p.delta_max)
-    out = {"decisions": decisions, "G": G, "Q": Q, "R": R, "P": P, "H": H, "h_lb": h_lb, "h_ub": h_ub,
+    out = {"decisions": decisions, "G": G, "Q": Q, "R": R, "P": P,
            "TG": actuator_matrix(settings.actuators) @ G, "w_index": w_index, "lo_abs": lo_abs, "hi_abs": hi_abs,
            "torque_rows": np.flatnonzero(torque), "torque_wheels": w_index[torque] // 2,
-           "slip_caps": bool(settings.slip_torque_bound and "wheel_speed" in settings.constraints and torque.any()),
-           "names": names, "rho": settings.slack_penalty / scale,
-           "rho_quadratic": (settings.slack_quadratic * settings.slack_penalty / scale**2
-                             if settings.slack_quadratic else None)}
+           "slip_caps": bool(settings.slip_torque_bound and "wheel_speed" in settings.constraints and torque.any())}
     for v in out.values():
         if isinstance(v, np.ndarray):
             v.setflags(write=False)
+    return out
+
+
+_STATIC_LAST: dict = {}
+
+
+def _static(p: VehicleParams, settings: MPCSettings, states: tuple, u: float) -> dict:
+    """What a step's problem takes from the settings and the speed alone (read-only): the settings'
+    part built once, the speed's constraint rows (bounds scale with u) per speed.  The same speed
+    twice in a row gives the same dict and arrays (the realtime QP packs them once, by identity);
+    a speed that is not held exactly costs the rows alone, not a rebuild of everything."""
+    key = (p, settings, states)
+    last = _STATIC_LAST.get(key)
+    if last is not None and last[0] == u:
+        return last[1]
+    base = _settings_static(p, settings, states)
+    H, h_lb, h_ub, names = _constraint_rows(p, settings, states, u)
+    if settings.constraint_margin:
+        mid, half = (h_lb + h_ub) / 2, (h_ub - h_lb) / 2 * (1 - settings.constraint_margin)
+        h_lb, h_ub = mid - half, mid + half
+    scale = np.maximum(np.maximum(np.abs(h_lb), np.abs(h_ub)), 1e-9)
+    rows = {"H": H, "h_lb": h_lb, "h_ub": h_ub, "names": names, "rho": settings.slack_penalty / scale,
+            "rho_quadratic": (settings.slack_quadratic * settings.slack_penalty / scale**2
+                              if settings.slack_quadratic else None)}
+    for v in rows.values():
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+    out = {**base, **rows}
+    if len(_STATIC_LAST) > 64:
+        _STATIC_LAST.clear()
+    _STATIC_LAST[key] = (u, out)
     return out
 
 

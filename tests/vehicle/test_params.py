@@ -24,7 +24,7 @@ def _write_variant(tmp_path, name, pattern, replacement):
 
 
 def test_shipped_vehicles_load_with_derived_values(ev, dallara):
-    assert V.shipped_vehicles() == ["dallara_av21", "general_ev"]
+    assert V.shipped_vehicles() == ["commonroad_bmw_320i", "dallara_av21", "general_ev"]
     assert ev.m == pytest.approx(ev.m_s + 270.0)
     assert ev.h_R == pytest.approx(0.15)
     assert ev.wheelbase == pytest.approx(2.95)
@@ -52,10 +52,18 @@ def test_user_file_anywhere_loads_the_same(tmp_path, dallara):
     (r'^I_zz *= \{ value = ([0-9.]+), unit = "kg m\^2"', r'I_zz = { value = \1, unit = "kg m2"', "I_zz", "unit must be"),
     (r"^mu_y *= \{ value = [0-9.]+", "mu_y = { value = -1.0", "mu_y", "friction"),
     (r"^k_s *= \{ value = [0-9.]+", "k_s = { value = 100.0", "k_phi", "roll over"),
-    (r'^h_s *= \{ value = [0-9.]+', 'h_s = { value = 0.5', "h_s", "below the ground"),
+    (r'^h_ra *= \{ value = [0-9.]+', 'h_cg = { value = 0.30', "h_s", None),   # h_cg + h_s: fine
+    (r'^h_ra *= \{ value = [0-9.]+', 'h_cg = { value = 0.10', "h_s", "below the ground"),
+    (r'^h_s .*$', 'h_cg = { value = 0.15, unit = "m", source = "x" }', "h_ra", "not below the sprung CoG"),
+    (r'^h_u .*$', 'h_u = { value = 0.29, unit = "m", source = "x" }\nh_cg = { value = 0.25, unit = "m", source = "x" }',
+     "h_ra", "exactly two of h_cg, h_s, h_ra"),
+    (r'^h_ra .*$', '', "h_cg", "exactly two"),
 ])
 def test_bad_field_names_file_key_reason(tmp_path, pattern, replacement, key, reason):
     path = _write_variant(tmp_path, "dallara_av21", pattern, replacement)
+    if reason is None:
+        V.load_vehicle(path)
+        return
     with pytest.raises(V.VehicleFileError) as err:
         V.load_vehicle(path)
     msg = str(err.value)
@@ -89,3 +97,17 @@ def test_any_non_positive_or_non_finite_positive_field_is_refused(ev, key, value
     with pytest.raises(V.VehicleFileError) as err:
         ev.replace(**{key: value})
     assert f"'{key}'" in str(err.value)
+
+
+def test_heights_are_what_they_say(tmp_path, dallara):
+    """h_cg is the whole car's CoG: with h_s given, the roll axis is the sprung CoG (from the mass
+    balance, not h_cg itself) less h_s; a roll axis at ground level is allowed."""
+    m, m_s, m_u, h_u = dallara.m, dallara.m_s, dallara.m_u, dallara.h_u
+    h_cg, h_s = 0.28, 0.1
+    path = _write_variant(tmp_path, "dallara_av21", r"^h_ra .*$", f'h_cg = {{ value = {h_cg}, unit = "m", source = "x" }}')
+    p = V.load_vehicle(path)
+    h_sprung = (m * h_cg - m_u * h_u) / m_s            # hand-worked: m h_cg = m_s h_sprung + m_u h_u
+    assert p.h_ra == pytest.approx(h_sprung - h_s, rel=1e-12) and p.h_cg == pytest.approx(h_cg, rel=1e-12)
+    assert p.h_ra != pytest.approx(h_cg - h_s, rel=1e-3)     # the old reading of h_cg as the sprung CoG
+    ground = _write_variant(tmp_path, "dallara_av21", r"^h_ra *= \{ value = [0-9.]+", "h_ra = { value = 0.0")
+    assert V.load_vehicle(ground).h_R == 0.0

@@ -88,3 +88,70 @@ def test_checkpoint_path_projection_offsets_along_the_normal():
         s, e_y, e_psi = path.project(px, py, th + 0.01)
         assert s == pytest.approx(s0, abs=1e-3) and e_y == pytest.approx(d, abs=1e-5)
         assert e_psi == pytest.approx(0.01, abs=1e-6)
+
+
+def _scan_steer_root(p, tire, speed, kappa, steps=400, delta_hi=0.1):
+    """Brute force, independent of trim(): walk the front steer away from 0 in small steps (both
+    ways: an oversteering car above its critical speed counter-steers), holding v_y_dot = phi_ddot = 0
+    by continuation, and return the nearest steer where r_dot changes sign (refined by bisection):
+    the trim on the unsaturated side of the tire curve."""
+    from scipy.optimize import brentq, fsolve
+    from vehicle.geometry import ACTUATORS
+    from vehicle.plant import Environment, plant_rhs, plant_states
+    env, names, r = Environment(), plant_states(p), speed * kappa
+    guess = [0.0, 0.0]
+
+    def balance(delta):
+        def f(z):
+            x = dict.fromkeys(names, 0.0)
+            x.update(u=speed, v_y=z[0], r=r, phi=z[1])
+            w = dict.fromkeys(ACTUATORS, 0.0)
+            w["steer_fl"] = w["steer_fr"] = delta
+            d = plant_rhs(x, w, p, tire, env)
+            return d, [d["v_y"], d["phi_dot"]]
+        z = fsolve(lambda z: f(z)[1], guess, xtol=1e-13)
+        guess[:] = z
+        return f(z)[0]["r"]
+
+    roots = []
+    for sign in (1.0, -1.0):
+        guess[:] = [0.0, 0.0]
+        grid = sign * np.linspace(0.0, delta_hi, steps)
+        prev = balance(grid[0])
+        for lo, hi in zip(grid, grid[1:]):
+            cur = balance(hi)
+            if prev * cur <= 0:
+                roots.append(brentq(balance, min(lo, hi), max(lo, hi), xtol=1e-12))
+                break
+            prev = cur
+    return min(roots, key=abs) if roots else None
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("vehicle", ["commonroad_bmw_320i", "dallara_av21"])
+def test_trim_is_the_unsaturated_root_up_to_the_tire_limit(vehicle):
+    """Over a curvature grid up to where the tires give out, trim() returns the steer a brute-force
+    scan from zero finds first (the stable side of the curve), not a root on the saturated side."""
+    p = V.load_vehicle(vehicle)
+    tire = V.make_tire(p)
+    speed = 35.0
+    limit = p.mu_y * V.GRAVITY / speed**2
+    checked = 0
+    # up to 85 % of mu g / u^2: beyond it the Dallara's Dugoff tires run at over 0.5 rad of slip
+    # (no state a car drives in) and the scan's continuation itself stalls
+    for kappa in np.linspace(0.05, 0.85, 9) * limit:
+        try:
+            t = trim(p, tire, speed, 0.0, kappa)
+        except ValueError:
+            continue
+        root = _scan_steer_root(p, tire, speed, kappa)
+        assert root is not None and t.steer == pytest.approx(root, abs=1e-7), (kappa, t.steer, root)
+        checked += 1
+    assert checked >= 6
+
+
+def test_trim_bmw_reported_case():
+    """The case that returned the saturated side: 0.0049 1/m at 35 m/s (steer 0.73 rad, slip 0.75 rad)."""
+    p = V.load_vehicle("commonroad_bmw_320i")
+    t = trim(p, V.make_tire(p), 35.0, 0.0, 0.0049)
+    assert t.steer < 0.05 and t.max_abs_alpha < 0.1

@@ -272,3 +272,51 @@ def rotate_corner_columns(M: np.ndarray, steer) -> np.ndarray:
     out[:, 0::2] = Mx * c + My * s
     out[:, 1::2] = My * c - Mx * s
     return out
+
+
+#: Speeds [m/s] at which a structure builder is evaluated to split it into A0 + u A1 (the third checks it).
+_AFFINE_SPEEDS = (1.0, 2.0, 37.25)
+
+
+@lru_cache(maxsize=64)
+def _affine_parts(builder, p, args: tuple):
+    """(structure at u = 1, A0, A1, K0, K1) with A_struct = A0 + u A1 and C_kappa = K0 + u K1 at every
+    speed, or None where the builder's structure is not affine in u (checked at a third speed, exactly)."""
+    s1, s2, s3 = (builder(p, u, *args) for u in _AFFINE_SPEEDS)
+    A1, K1 = s2.A_struct - s1.A_struct, s2.C_kappa - s1.C_kappa
+    A0, K0 = s1.A_struct - A1, s1.C_kappa - K1
+    u3 = _AFFINE_SPEEDS[2]
+    fixed = all(np.array_equal(getattr(s1, f), getattr(s3, f)) for f in ("BL", "T_fixed", "E_direct", "C_phi"))
+    if not (fixed and np.array_equal(A0 + u3 * A1, s3.A_struct) and np.array_equal(K0 + u3 * K1, s3.C_kappa)):
+        return None
+    for a in (A0, A1, K0, K1):
+        a.setflags(write=False)
+    return s1, A0, A1, K0, K1
+
+
+_LAST: dict = {}
+
+
+def speed_structure(builder, p, u: float, *args) -> "ModelStructure":
+    """``builder(p, u, *args)``'s structure, built once per vehicle and variant and evaluated at each
+    speed as A0 + u A1 (a few microseconds), so that a speed that is not held exactly (a plant with
+    its own speed controller) costs no rebuild.  The same speed twice in a row gives the same object."""
+    key = (builder, p, args)
+    last = _LAST.get(key)
+    if last is not None and last[0] == u:
+        return last[1]
+    parts = _affine_parts(builder, p, args)
+    if parts is None:
+        out = builder(p, u, *args)
+    else:
+        s1, A0, A1, K0, K1 = parts
+        A, K = A0 + u * A1, K0 + u * K1
+        A.setflags(write=False)
+        K.setflags(write=False)
+        out = ModelStructure(kind=s1.kind, states=s1.states, A_struct=A, BL=s1.BL, T_fixed=s1.T_fixed,
+                             E_direct=s1.E_direct, C_phi=s1.C_phi, C_kappa=K, col_v=s1.col_v, col_r=s1.col_r,
+                             col_omega=s1.col_omega, slip_law=s1.slip_law)
+    if len(_LAST) > 64:
+        _LAST.clear()
+    _LAST[key] = (u, out)
+    return out

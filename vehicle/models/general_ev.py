@@ -16,13 +16,12 @@ and the printed wheel equation, which then gives omega_dot = 0 identically.
 """
 from __future__ import annotations
 
-from functools import lru_cache
 
 import numpy as np
 
 from ..geometry import ACTUATORS, WHEELS, corner_to_cog_matrix
 from ..params import GRAVITY, VehicleParams
-from .common import LinearModel, ModelStructure, OperatingPoint, assemble
+from .common import LinearModel, ModelStructure, OperatingPoint, assemble, speed_structure
 
 STATES = ("v_y", "r", "phi", "phi_dot") + tuple(f"omega_{w}" for w in WHEELS)
 INPUTS = ACTUATORS
@@ -49,9 +48,14 @@ def body_matrices(p: VehicleParams, u: float, variant: str = "corrected"):
     return A_F, B_F
 
 
-@lru_cache(maxsize=256)
 def structure(p: VehicleParams, u: float, variant: str = "corrected") -> ModelStructure:
-    """The model's tire-free parts at speed u [m/s] (cached per vehicle, speed and variant).
+    """The model's tire-free parts at speed u [m/s] (built once per vehicle and variant, evaluated per
+    speed: :func:`~vehicle.models.common.speed_structure`)."""
+    return speed_structure(build_structure, p, float(u), variant)
+
+
+def build_structure(p: VehicleParams, u: float, variant: str = "corrected") -> ModelStructure:
+    """:func:`structure`, built from the body matrices.
 
     Corrected: each wheel spins by I_w omega_dot = Q + dQ - R_w f_x (rows 4..7,
     unrotated), with f_x from the slip-ratio law; paper: f_x = Q/R_w and no spin rows.

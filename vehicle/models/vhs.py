@@ -20,13 +20,11 @@ b_s l_s^2 = 2 c_phi.
 """
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 
 from ..geometry import ACTUATORS, corner_to_cog_matrix
 from ..params import GRAVITY, VehicleParams
-from .common import LinearModel, ModelStructure, OperatingPoint, assemble
+from .common import LinearModel, ModelStructure, OperatingPoint, assemble, speed_structure
 
 STATES = ("y", "v_y", "r", "phi", "phi_dot")
 PATH_STATES = ("e_y", "e_psi", "v_y", "r", "phi", "phi_dot")
@@ -69,9 +67,14 @@ def body_matrices(p: VehicleParams, u: float, variant: str = "corrected"):
     return A_F, B_F, C_phi
 
 
-@lru_cache(maxsize=256)
 def structure(p: VehicleParams, u: float, variant: str = "corrected", path: bool = False) -> ModelStructure:
-    """The 5-state or path form's tire-free parts at speed u [m/s] (cached); f_x = Q/R_w."""
+    """The 5-state or path form's tire-free parts at speed u [m/s]; f_x = Q/R_w (built once per
+    vehicle and variant, evaluated per speed: :func:`~vehicle.models.common.speed_structure`)."""
+    return speed_structure(build_structure, p, float(u), variant, path)
+
+
+def build_structure(p: VehicleParams, u: float, variant: str = "corrected", path: bool = False) -> ModelStructure:
+    """:func:`structure`, built from the body matrices."""
     A_F, B_F, C_phi = body_matrices(p, u, variant)
     if path:
         # insert e_psi after e_y: e_y_dot = v_y + u e_psi, e_psi_dot = r - u kappa

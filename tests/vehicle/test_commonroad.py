@@ -1,0 +1,126 @@
+"""CommonRoad plants: the state mapping to ISO conventions, the settled start, the vehicle bridge."""
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("vehiclemodels")
+
+import vehicle as V  # noqa: E402
+from vehicle.commonroad_plant import CommonRoadPlant, commonroad_parameters  # noqa: E402
+from vehicle.commonroad_vehicle import commonroad_entries, commonroad_vehicle_toml  # noqa: E402
+from vehicle.plant_interface import Start, check_plant  # noqa: E402
+
+DATA = Path(str(resources.files("latstab_data"))) / "vehicles"
+STEER = 0.01      # rad: a steady left turn of about 0.37 g at 30 m/s
+
+
+@pytest.fixture(scope="module")
+def steady_turns():
+    """Each model after 6 s of a held left steer at 30 m/s."""
+    out = {}
+    for kind in ("commonroad-mb", "commonroad-std", "commonroad-st"):
+        plant = CommonRoadPlant(kind, speed=30.0)
+        check_plant(plant)
+        x = plant.reset(Start(speed=30.0))
+        cmd = np.zeros(8)
+        cmd[1] = cmd[3] = STEER
+        for _ in range(120):
+            x = plant.step(x, cmd, 0.05)
+        out[kind] = (plant, x, cmd)
+    return out
+
+
+def test_mb_left_turn_reads_as_iso(steady_turns):
+    plant, x, cmd = steady_turns["commonroad-mb"]
+    m, rep = plant.measure(x), plant.report(x, cmd)
+    assert m["r"] > 0.1 and m["u"] == pytest.approx(30.0, abs=0.05)
+    # ISO: a left turn rolls the body right side down (positive); the outer (right) wheels carry more
+    # load and spin faster; every tire pushes left (positive slip angle and force)
+    assert m["phi"] > 0.02
+    assert rep["F_z_fr"] > rep["F_z_fl"] + 1000 and rep["F_z_rr"] > rep["F_z_rl"] + 1000
+    assert m["omega_fr"] > m["omega_fl"] and m["omega_rr"] > m["omega_rl"]
+    assert all(rep[f"alpha_{w}"] > 0 and rep[f"F_y_{w}"] > 0 for w in ("fl", "fr", "rl", "rr"))
+    assert rep["RI"] > 0
+    # the lateral forces hold the turn: sum F_y cos(steer) on the axles ~ m u r (steady, small slip)
+    p = plant.p
+    F = sum(rep[f"F_y_{w}"] * (math.cos(STEER) if w[0] == "f" else 1.0) for w in ("fl", "fr", "rl", "rr"))
+    assert F == pytest.approx(p.m * m["u"] * m["r"], rel=0.03)
+    # in steady cornering the axles' point and the sprung mass move alike (MB's own v_y, x11)
+    assert m["v_y"] == pytest.approx(x[10], rel=1e-3, abs=1e-4)
+
+
+def test_bridge_roll_stiffness_predicts_mb_roll(steady_turns):
+    """The bridge's k_phi (suspension and tire springs in series) against MB's own steady roll."""
+    plant, x, _ = steady_turns["commonroad-mb"]
+    m = plant.measure(x)
+    e = commonroad_entries("bmw_320i")
+    m_s, h_s, k_phi = e["m_s"][0], e["h_s"][0], e["k_phi"][0]
+    a_y = m["u"] * m["r"]
+    phi = m_s * a_y * h_s / (k_phi - m_s * V.GRAVITY * h_s)
+    assert m["phi"] == pytest.approx(phi, rel=0.05)
+
+
+@pytest.mark.parametrize("kind", ["commonroad-std", "commonroad-st"])
+def test_single_track_has_no_roll_and_reports_ri_missing(steady_turns, kind):
+    plant, x, cmd = steady_turns[kind]
+    m, rep = plant.measure(x), plant.report(x, cmd)
+    assert m["phi"] == 0.0 and m["phi_dot"] == 0.0 and m["r"] > 0.1
+    assert math.isnan(rep["RI"])
+    assert rep["alpha_fl"] == rep["alpha_fr"] > 0 and rep["F_y_rl"] == rep["F_y_rr"] > 0
+    # the three models agree on the steady yaw rate within 10 %
+    r_mb = steady_turns["commonroad-mb"][0].measure(steady_turns["commonroad-mb"][1])["r"]
+    assert m["r"] == pytest.approx(r_mb, rel=0.1)
+
+
+def test_mb_start_is_settled():
+    """init_mb springs the suspension from a static guess (vertical accelerations of 10 m/s^2); the
+    settled start has its heave states at rest.  (In straight running the MB keeps a small lateral
+    limit cycle, roll rate about 0.03 rad/s, with RK4 at 0.5, 1 and 2 ms alike: not settled away.)"""
+    plant = CommonRoadPlant("commonroad-mb", speed=35.0)
+    from vehiclemodels.init_mb import init_mb
+    raw = np.array(init_mb([0, 0, 0, 35.0, 0, 0, 0], plant.p), float)
+    settled = plant.reset(Start(speed=35.0))
+    assert settled[0] == settled[1] == settled[4] == 0.0
+    heave = [11, 12, 16, 17, 21, 22]        # z and z-velocity of the sprung mass and both axles
+    assert np.abs(plant._f(raw, 0.0)[heave]).max() > 5.0
+    assert np.abs(plant._f(settled, 0.0)[heave]).max() < 2e-3
+
+
+def test_rear_steer_and_bank_are_refused():
+    plant = CommonRoadPlant("commonroad-st", speed=30.0)
+    x = plant.reset(Start(speed=30.0))
+    cmd = np.zeros(8)
+    cmd[5] = 0.01
+    with pytest.raises(ValueError, match="rear wheels"):
+        plant.step(x, cmd, 0.05)
+    with pytest.raises(ValueError, match="no road bank"):
+        plant.step(x, np.zeros(8), 0.05, V.Environment(bank=0.1))
+
+
+def test_bridge_cornering_stiffness_is_the_magic_formula_slope():
+    """C_alpha: the mean over the axles of CommonRoad's own lateral force slope at the static load
+    per tire, by central differences of its formula (independent of the closed form used)."""
+    import vehiclemodels.utils.tire_model as tm
+    p = commonroad_parameters("bmw_320i")
+    g, l = 9.81, p.a + p.b
+    loads = ((p.m_s * g * p.b / l + p.m_uf * g) / 2, (p.m_s * g * p.a / l + p.m_ur * g) / 2)
+    h = 1e-6
+    slopes = [-(tm.formula_lateral(h, 0, fz, p.tire)[0] - tm.formula_lateral(-h, 0, fz, p.tire)[0]) / (2 * h)
+              for fz in loads]
+    assert slopes[0] == pytest.approx(64.1e3, rel=2e-3) and slopes[1] == pytest.approx(53.4e3, rel=2e-3)
+    assert commonroad_entries("bmw_320i")["C_alpha"][0] == pytest.approx(np.mean(slopes), rel=1e-6)
+
+
+def test_shipped_file_is_the_bridge_output():
+    """Regenerate on purpose: latstab commonroad-vehicle bmw_320i --out data/vehicles/commonroad_bmw_320i.toml"""
+    assert (DATA / "commonroad_bmw_320i.toml").read_text() == commonroad_vehicle_toml("bmw_320i")
+    p = V.load_vehicle("commonroad_bmw_320i")
+    assert p.h_ra == 0.0 and p.tire_model == "pacejka"
+    # the whole car's CoG height from the parts, against CommonRoad's own HCG (its data disagree by 8 mm)
+    assert p.h_cg == pytest.approx(commonroad_parameters("bmw_320i").h_cg, abs=0.01)
+    raw = tomllib.loads((DATA / "commonroad_bmw_320i.toml").read_text())
+    assert all(entry["source"] for key, entry in raw.items() if isinstance(entry, dict))
