@@ -118,6 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     so.add_argument("--ipopt", action="append", metavar="KEY=VALUE",
                     help="an Ipopt option, e.g. tol=1e-10 or max_iter=50 (repeatable; default tol 1e-8, mumps)")
     so.add_argument("--out", default=None, help="write the trajectory as CSV")
+    _add_plant(so)
     so.set_defaults(handler="comparison.solve_cmd")
 
     cc = sub.add_parser(

@@ -14,6 +14,6 @@ def run(args) -> int:
         s = load_scenario(name)
         rows.append({"scenario": name, "vehicle": s.vehicle.name, "speed_m/s": s.speed, "steps": s.steps,
                      "dt_s": s.dt, "N": s.settings.N, "bank_rad": s.bank, "state_error": s.state_error,
-                     "reference": s.reference["kind"], "description": s.description[:60]})
+                     "reference": s.reference["kind"], "plant": s.plant["kind"], "description": s.description[:60]})
     print(format_frame(pd.DataFrame(rows).set_index("scenario"), digits=4))
     return 0

@@ -12,18 +12,21 @@ from .crosscheck import RecordingController
 from .tables import format_frame
 
 
-def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict | None = None):
+def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict | None = None, plant=None):
     """Drive the realtime controller to step K, then solve that step's problem by the reference.
 
     Returns (solution, problem, table) where table has one row per horizon
     stage with the states and decisions.  ``options`` are Ipopt options
-    (tol, max_iter, mumps_* ...) on top of the defaults.
+    (tol, max_iter, mumps_* ...) on top of the defaults; ``plant``: the plant driven to step K
+    (default the scenario's).
     """
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     if not 0 <= step < sc.steps:
         raise ValueError(f"--step must be in 0..{sc.steps - 1} for {sc.name}, got {step}")
     rec = RecordingController(sc.vehicle, sc.settings)
-    traj = run_closed_loop(sc, rec, steps=step + 1)
+    traj = run_closed_loop(sc, rec, steps=step + 1, plant=plant)
+    if len(rec.record) <= step:
+        raise ValueError(f"{sc.name} diverged before step {step}: {traj.attrs.get('diverged_reason')}")
     prob = rec.record[step].problem
     if formulation == "cftoc":
         from reference.cftoc import CFTOC
@@ -65,7 +68,8 @@ def ipopt_options(items) -> dict:
 
 
 def run(args) -> int:
-    sol, prob, stages = solve_at_step(args.scenario, args.step, args.formulation, ipopt_options(args.ipopt))
+    sol, prob, stages = solve_at_step(args.scenario, args.step, args.formulation, ipopt_options(args.ipopt),
+                                      plant=args.plant)
     print(format_frame(stages, f"{args.formulation} at step {args.step} of {args.scenario} "
                                f"(N = {prob.N}, dt = {prob.dt:g} s)", 5))
     print(f"\nIpopt: {sol.status} ({sol.message}); {sol.iterations} iterations, {sol.solve_time * 1e3:.1f} ms; "
