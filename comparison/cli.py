@@ -162,7 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Expand a sweep file (data/sweeps/*.toml or a path) into closed-loop runs, execute them as "
                     "Dask tasks on a LocalCluster (default) or the cluster at --scheduler, and write one Parquet "
                     "row per run as it finishes.  Rerunning skips rows already written; a failing run records "
-                    "its error in its row.")
+                    "its error in its row.  The file's 'controllers' may name a user's controller as module:attr, "
+                    "its 'plant' (or a grid over 'plant') a plant kind or a user's module:attr.")
     sw.add_argument("sweep", help="sweep file (name in data/sweeps or a path)")
     sw.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (tcp://host:8786)")
     sw.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: CPU count)")
