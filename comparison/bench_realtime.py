@@ -181,6 +181,9 @@ def machine() -> str:
 
 
 def run(args) -> int:
+    if args.out:
+        from .cli_values import output_file
+        output_file(args.out, "--out")
     from .progress import Progress
     bar = Progress("bench realtime")
     if args.scenario:
@@ -207,6 +210,7 @@ def run(args) -> int:
     print(f"\nmachine: {machine()}; threads: 1 (OMP/OPENBLAS/MKL_NUM_THREADS)")
     print(f"condensing (osqp rows): {'compiled kernel' if kernel.available() else kernel.status}")
     if args.out:
-        df.to_csv(args.out, index=False)
+        from .tables import write_csv
+        write_csv(df, args.out, index=False)
         print(f"wrote {args.out}")
     return 0

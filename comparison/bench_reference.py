@@ -54,6 +54,9 @@ def run_bench(scenario="dallara_overtake_nominal", steps=60, rebuild_steps=10, p
 
 
 def run(args) -> int:
+    if args.out:
+        from .cli_values import output_file
+        output_file(args.out, "--out")
     from .progress import Progress
     bar = Progress("bench reference")
     df = run_bench(args.scenario, args.steps, args.rebuild_steps, progress=bar.update)
@@ -61,5 +64,7 @@ def run(args) -> int:
     print(format_frame(df, f"reference re-solves, {args.scenario} (Dallara, N = 50)", 4))
     print(f"\nmachine: {machine()}")
     if args.out:
-        df.to_csv(args.out)
+        from .tables import write_csv
+        write_csv(df, args.out)
+        print(f"wrote {args.out}")
     return 0

@@ -10,17 +10,11 @@ import argparse
 import os
 import sys
 
+from . import cli_values as V
 from .names import CONTROLLERS, PLANTS
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0 or value != value or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
-    return value
+_positive = V.positive
 
 
 def _controller(text: str) -> str:
@@ -47,7 +41,7 @@ def _add_plant(parser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = V.Parser(
         prog="latstab",
         description="MPC for vehicle lateral stability: Pyomo/Ipopt reference vs fast OSQP realtime controller.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -61,16 +55,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="Linearize a vehicle's MPC model at straight running and print A, E, B, D, C_phi "
                     "and their discretization.")
     show.add_argument("vehicle", help="shipped vehicle name (general_ev, dallara_av21) or path to a TOML file")
-    show.add_argument("--speed", type=_positive, required=True, help="longitudinal speed u [m/s]")
+    show.add_argument("--speed", type=V.bounded(1.0, 150.0), required=True, help="longitudinal speed u [m/s], 1..150")
     show.add_argument("--variant", choices=("corrected", "paper"), default="corrected",
                       help="corrected equations (MODEL_NOTES, default) or the paper as printed")
     show.add_argument("--format", choices=("table", "json"), default="table", help="output format")
-    show.add_argument("--dt", type=_positive, default=None, help="sample time [s] (default 0.1 EV, 0.05 VHS)")
+    show.add_argument("--dt", type=V.bounded(1e-4, 1.0), default=None, help="sample time [s] (default 0.1 EV, 0.05 VHS)")
     show.add_argument("--method", choices=("zoh", "euler"), default="zoh", help="discretization")
     show.add_argument("--actuators", choices=("torque_vectoring", "front_steer", "all"), default=None,
                       help="actuator configuration T_w (default: the paper's for the vehicle)")
     show.add_argument("--path", action="store_true", help="VHS: 6-state path-tracking form")
-    show.add_argument("--torque", type=float, nargs=4, default=(0.0, 0.0, 0.0, 0.0),
+    show.add_argument("--torque", type=V.bounded(-1e5, 1e5), nargs=4, default=(0.0, 0.0, 0.0, 0.0),
                       metavar=("FL", "FR", "RL", "RR"), help="operating wheel torques [N m]")
     show.set_defaults(handler="comparison.model_show")
 
@@ -83,14 +77,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "one thread, per vehicle, horizon and QP backend, beside the naive rebuild-every-step "
                     "implementation measured in the same run.")
     rt.add_argument("--vehicle", nargs="+", default=["dallara_av21", "general_ev"], help="vehicles to time")
-    rt.add_argument("--N", type=int, nargs="+", default=[10, 50], help="horizons")
+    rt.add_argument("--N", type=V.integer(1, 500), nargs="+", default=[10, 50], help="horizons")
     rt.add_argument("--backend", nargs="+",
                     default=["osqp", "osqp-numpy", "osqp-only", "casadi-osqp", "casadi-qpoases", "casadi-hpipm"],
                     choices=["osqp", "osqp-numpy", "osqp-only", "casadi-osqp", "casadi-qpoases", "casadi-hpipm"],
                     help="QP backends (osqp-numpy: osqp with the compiled kernel off, numpy throughout; "
                          "osqp-only: OSQP alone, without the exact shortcuts and the qpOASES rescue)")
-    rt.add_argument("--steps", type=int, default=300, help="closed-loop steps per case")
-    rt.add_argument("--naive-steps", type=int, default=30, help="steps of the naive baseline (0: skip)")
+    rt.add_argument("--steps", type=V.steps, default=300, help="closed-loop steps per case")
+    rt.add_argument("--naive-steps", type=V.integer(0, 10000), default=30, help="steps of the naive baseline (0: skip)")
     rt.add_argument("--scenario", default=None,
                     help="time the controller through this shipped scenario's closed loop instead "
                          "(e.g. dallara_overtake_nominal; --vehicle, --N and --steps are then the scenario's)")
@@ -102,8 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Closed loops driven by the persistent CFTOC and NMPC (Ipopt each step), beside a "
                     "CFTOC rebuilt from scratch each step.")
     rf.add_argument("--scenario", default="dallara_overtake_nominal", help="scenario")
-    rf.add_argument("--steps", type=int, default=60, help="closed-loop steps per controller")
-    rf.add_argument("--rebuild-steps", type=int, default=10, help="steps of the rebuild-every-step variant")
+    rf.add_argument("--steps", type=V.steps, default=60, help="closed-loop steps per controller")
+    rf.add_argument("--rebuild-steps", type=V.integer(1, 10000), default=10, help="steps of the rebuild-every-step variant")
     rf.add_argument("--out", default=None, help="write the table as CSV")
     rf.set_defaults(handler="comparison.bench_reference")
 
@@ -113,9 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "with the reference (Pyomo CFTOC or nonlinear NMPC, Ipopt) and print the plan and "
                     "Ipopt's statistics.  Exit status 1 unless Ipopt reports an optimal solution.")
     so.add_argument("scenario", help="scenario name or TOML path")
-    so.add_argument("--step", type=int, required=True, help="closed-loop step K")
+    so.add_argument("--step", type=V.integer(0, V.MAX_STEPS - 1), required=True, help="closed-loop step K")
     so.add_argument("--formulation", choices=("cftoc", "nmpc"), default="cftoc", help="reference formulation")
-    so.add_argument("--ipopt", action="append", metavar="KEY=VALUE",
+    so.add_argument("--ipopt", action="append", metavar="KEY=VALUE", type=V.ipopt_option,
                     help="an Ipopt option, e.g. tol=1e-10 or max_iter=50 (repeatable; default tol 1e-8, mumps)")
     so.add_argument("--out", default=None, help="write the trajectory as CSV")
     _add_plant(so)
@@ -127,8 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "sampled step's problem with the reference CFTOC (Pyomo, Ipopt) and compare plans and costs. "
                     "Prints tables, writes PNG plots and CSV files; exits 1 on a disagreement.")
     cc.add_argument("scenario", nargs="+", help="scenario names (see 'latstab scenarios') or TOML paths")
-    cc.add_argument("--steps", type=int, default=None, help="closed-loop steps (default: the scenario's)")
-    cc.add_argument("--every", type=int, default=1, help="compare every k-th step")
+    cc.add_argument("--steps", type=V.steps, default=None, help="closed-loop steps (default: the scenario's)")
+    cc.add_argument("--every", type=V.integer(1, V.MAX_STEPS), default=1, help="compare every k-th step")
     cc.add_argument("--linearization", choices=("trajectory", "paper"), default="trajectory",
                     help="tire linearization: along the previous plan (LTV, default) or at the current state")
     cc.add_argument("--realtime-tol", type=_positive, default=1e-8,
@@ -147,8 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "--update rewrites the golden tables on purpose: review the diff before committing.")
     rg.add_argument("scenario", nargs="*", help="scenarios (default: the CI suite)")
     rg.add_argument("--update", action="store_true", help="rewrite the golden tables")
-    rg.add_argument("--steps", type=int, default=None, help="closed-loop steps (default: the suite's)")
-    rg.add_argument("--set", action="append", metavar="SETTING=VALUE",
+    rg.add_argument("--steps", type=V.steps, default=None,
+                    help="closed-loop steps (default: the suite's, or what the golden table records)")
+    rg.add_argument("--set", action="append", metavar="SETTING=VALUE", type=V.setting,
                     help="change an MPC setting for this run, e.g. R=120 (to see what a change moves)")
     rg.add_argument("--golden-dir", default=None, help="folder of golden tables (default: data/golden)")
     rg.add_argument("--controller", type=_controller, default="realtime", metavar="CONTROLLER",
@@ -166,7 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "its 'plant' (or a grid over 'plant') a plant kind or a user's module:attr.")
     sw.add_argument("sweep", help="sweep file (name in data/sweeps or a path)")
     sw.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (tcp://host:8786)")
-    sw.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: CPU count)")
+    sw.add_argument("--workers", type=V.integer(1, 256), default=None,
+                    help="LocalCluster worker processes, 1..256 (default: CPU count)")
     sw.add_argument("--out", default="results.parquet",
                     help="output Parquet dataset: a folder of part files, read with pandas.read_parquet(folder)")
     sw.add_argument("--plant", type=_plant, default=None, metavar="PLANT",
@@ -190,10 +186,10 @@ def build_parser() -> argparse.ArgumentParser:
     ru.add_argument("--controller", type=_controller, default="realtime", metavar="CONTROLLER",
                     help=CONTROLLER_HELP + " (default realtime)")
     _add_plant(ru)
-    ru.add_argument("--steps", type=int, default=None, help="steps (default: the scenario's)")
-    ru.add_argument("--noise", action="append", metavar="STATE=SD",
+    ru.add_argument("--steps", type=V.steps, default=None, help="steps (default: the scenario's)")
+    ru.add_argument("--noise", action="append", metavar="STATE=SD", type=V.noise,
                     help="measurement noise standard deviation on a plant state, e.g. v_y=0.05")
-    ru.add_argument("--seed", type=int, default=0, help="noise seed")
+    ru.add_argument("--seed", type=V.integer(0, 2**32 - 1), default=0, help="noise seed")
     ru.add_argument("--out-dir", default="out/run", help="folder for CSV and plots")
     ru.set_defaults(handler="comparison.run_cmd")
 
@@ -206,8 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--controllers", nargs="+", default=["realtime", "cftoc", "nmpc"], type=_controller,
                     metavar="CONTROLLER", help="controllers (default realtime cftoc nmpc); each " + CONTROLLER_HELP)
     _add_plant(co)
-    co.add_argument("--steps", type=int, default=None, help="steps (default: the scenario's)")
-    co.add_argument("--every", type=int, default=5, help="open-loop agreement on every k-th step (0: skip)")
+    co.add_argument("--steps", type=V.steps, default=None, help="steps (default: the scenario's)")
+    co.add_argument("--every", type=V.integer(0, V.MAX_STEPS), default=5,
+                    help="open-loop agreement on every k-th step (0: skip)")
     co.add_argument("--out-dir", default="out/compare", help="folder for plots and CSV")
     co.set_defaults(handler="comparison.compare")
 
@@ -218,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--controllers", nargs="+", default=["realtime", "cftoc", "nmpc"], type=_controller,
                     metavar="CONTROLLER", help="controllers (default realtime cftoc nmpc); each " + CONTROLLER_HELP)
     _add_plant(rp)
-    rp.add_argument("--steps", type=int, default=None, help="steps (default: each scenario's)")
+    rp.add_argument("--steps", type=V.steps, default=None, help="steps (default: each scenario's)")
     rp.add_argument("--out", default="out/report.html", help="the HTML file")
     rp.set_defaults(handler="comparison.report")
 
@@ -250,11 +247,17 @@ def main(argv=None) -> int:
     try:
         return module.run(args)
     except (VehicleFileError, ScenarioFileError, ValueError, FileNotFoundError, ImportError) as exc:
-        print(f"latstab {args.command}: error: {exc}", file=sys.stderr)
+        print(f"latstab {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return V.interrupted(getattr(module, "INTERRUPT_HINT", ""))
     except BrokenPipeError:  # output piped into head and the like
         sys.stderr.close()
         return 0
+
+
+def _one_line(exc) -> str:
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":

@@ -1,8 +1,6 @@
 """``latstab commonroad-vehicle``: a latstab vehicle file from a CommonRoad parameter set."""
 from __future__ import annotations
 
-from pathlib import Path
-
 
 def run(args) -> int:
     from vehicle.commonroad_vehicle import commonroad_vehicle_toml
@@ -13,10 +11,9 @@ def run(args) -> int:
     if args.out is None:
         print(text, end="")
         return 0
-    out = Path(args.out)
-    if out.is_dir():
-        raise ValueError(f"--out {out}: is a folder; give a file name")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
+    from .cli_values import output_file
+    from .tables import write_text
+    out = output_file(args.out, "--out")
+    write_text(out, text)
     print(f"wrote {out}")
     return 0

@@ -22,7 +22,7 @@ from .closed_loop import run_closed_loop
 from .crosscheck import crosscheck
 from .metrics import closed_loop_cost, driven_xy, trajectory_metrics
 from .plotting import pyplot, save
-from .tables import file_label, format_frame
+from .tables import file_label, format_frame, write_csv
 
 
 def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), steps=None, agreement_every=5,
@@ -131,7 +131,9 @@ COLUMNS = ["max_abs_e_y", "rms_e_y", "checkpoint_error_1", "checkpoint_error_2",
 
 def run(args) -> int:
     from .progress import Progress
+    from .cli_values import output_dir
     sc = load_scenario(args.scenario)
+    out = output_dir(Path(args.out_dir) / sc.name, "--out-dir")
     bar = Progress(f"compare {sc.name}")
     table, trajs, agreement = compare_controllers(sc, tuple(args.controllers), args.steps, args.every,
                                                   progress=bar.update, plant=args.plant)
@@ -143,10 +145,9 @@ def run(args) -> int:
         ok = agreement[(agreement.reference_status == "optimal") & (agreement.realtime_status == "optimal")]
         print(f"\nopen-loop agreement, realtime QP vs CFTOC on {len(agreement)} of the realtime run's problems: "
               f"max |du|/range {ok.du_scaled.max():.2e}, max cost gap {ok.cost_gap.max():.2e}")
-    out = Path(args.out_dir) / sc.name
     paths = plot_comparison(sc, trajs, out)
-    table.to_csv(out / "metrics.csv")
+    write_csv(table, out / "metrics.csv")
     for name, df in trajs.items():
-        df.to_csv(out / f"trajectory_{file_label(name)}.csv")
+        write_csv(df, out / f"trajectory_{file_label(name)}.csv")
     print(f"wrote {', '.join(str(p) for p in paths)}, metrics.csv and trajectory_*.csv in {out}")
     return 0

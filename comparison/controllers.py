@@ -97,11 +97,7 @@ class CFTOCController:
         prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, previous_plan=self._prev, **ref)
         sol = self.solver.solve(prob)
         self._prev = (sol.x, sol.u, prob.W0) if sol.ok else None
-        u0 = sol.u[0] if sol.ok else np.zeros(prob.m)
-        return ControlStep(command=prob.W0 + prob.G @ u0, status=sol.status, solve_time=sol.solve_time,
-                           step_time=time.perf_counter() - t0, iterations=sol.iterations, problem=prob,
-                           u_plan=sol.u, cost=sol.cost, message=sol.message,
-                           flags=() if sol.ok else ("failed",))
+        return _reference_step(prob, sol, t0)
 
 
 class NMPCController:
@@ -119,11 +115,19 @@ class NMPCController:
         t0 = time.perf_counter()
         prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, **ref)
         sol = self.solver.solve(prob, x, y_ref=ref.get("y_ref", 0.0), psi_ref=ref.get("psi_ref", 0.0))
-        u0 = sol.u[0] if sol.ok else np.zeros(prob.m)
-        return ControlStep(command=prob.W0 + prob.G @ u0, status=sol.status, solve_time=sol.solve_time,
-                           step_time=time.perf_counter() - t0, iterations=sol.iterations, problem=prob,
-                           u_plan=sol.u, cost=sol.cost, message=sol.message,
-                           flags=() if sol.ok else ("failed",))
+        return _reference_step(prob, sol, t0)
+
+
+def _reference_step(prob, sol, t0) -> ControlStep:
+    """A reference solve as a ControlStep: a failed or non-finite answer holds W0 and says so."""
+    ok = sol.ok and sol.u is not None and np.isfinite(sol.u).all()
+    status, message = sol.status, sol.message
+    if sol.ok and not ok:
+        status, message = "error", f"Ipopt reported {sol.status} with a non-finite point; W0 held"
+    u0 = sol.u[0] if ok else np.zeros(prob.m)
+    return ControlStep(command=prob.W0 + prob.G @ u0, status=status, solve_time=sol.solve_time,
+                       step_time=time.perf_counter() - t0, iterations=sol.iterations, problem=prob,
+                       u_plan=sol.u, cost=sol.cost, message=message, flags=() if ok else ("failed",))
 
 
 def make_controller(kind: str, scenario):

@@ -25,7 +25,7 @@ from vehicle.scenarios import load_scenario
 
 from .closed_loop import run_closed_loop
 from .controllers import RealtimeController
-from .tables import format_frame
+from .tables import format_frame, write_csv
 
 DU_TOL = 1e-5
 COST_TOL = 1e-6
@@ -213,8 +213,12 @@ def plot(per: pd.DataFrame, traj: pd.DataFrame, out_dir: Path) -> list[Path]:
 
 
 def run(args) -> int:
+    from .cli_values import output_dir
     from .progress import Progress
     summaries = []
+    output_dir(args.out_dir, "--out-dir")
+    for name in args.scenario:
+        load_scenario(name)              # every scenario checked before the first is run
     for name in args.scenario:
         bar = Progress(f"crosscheck {name}")
         per, traj = crosscheck(name, args.steps, args.every, args.linearization, args.realtime_tol,
@@ -223,8 +227,8 @@ def run(args) -> int:
         summaries.append(summarize(per))
         out = Path(args.out_dir) / per.attrs["scenario"]
         paths = plot(per, traj, out)
-        per.to_csv(out / "crosscheck.csv")
-        traj.to_csv(out / "trajectory.csv")
+        write_csv(per, out / "crosscheck.csv")
+        write_csv(traj, out / "trajectory.csv")
         worst = per.sort_values("du_scaled", ascending=False).head(3)
         print(format_frame(worst[["t", "du_scaled", "cost_gap", "realtime_status", "reference_status",
                                   "reference_iterations"]], f"\n{name}: the three least-agreeing steps", 3))

@@ -156,3 +156,20 @@ def binding_constraint(df: pd.DataFrame, scenario, tail: float = 0.1, within: fl
         margins["wheel_slip"] = (p.lambda_max - np.abs(longitudinal_slip(end)).max()) / p.lambda_max
     names = [k for k, v in margins.items() if v < within]
     return ",".join(names) if names else "none"
+
+
+def metric_columns(scenarios) -> dict:
+    """Every metric :func:`trajectory_metrics` can give for these scenarios, with its type
+    (``float``, ``str``): the one schema of a sweep's rows, whatever each run gave."""
+    cols = {k: "float" for k in ("rms_e_y", "max_abs_e_y")}
+    n_cp = max((len(s.reference.get("checkpoints", ())) for s in scenarios), default=0)
+    cols.update({f"checkpoint_error_{i + 1}": "float" for i in range(n_cp)})
+    for k in ("rms_yaw_error", "max_abs_yaw_error", "max_abs_alpha", "road_demand_alpha", "controller_added_alpha",
+              "straight_line_alpha", "max_abs_RI"):
+        cols[k] = "float"
+    for name in ("rear_slip", "yaw_rate", "RI"):
+        cols[f"violations_{name}"] = cols[f"worst_{name}"] = "float"
+    cols.update({"max_wheel_slip": "float", "violations_wheel_slip": "float", "worst_wheel_slip": "float",
+                 "binding_constraint": "str", "final_y": "float", "final_r": "float", "not_optimal": "float",
+                 "run_status": "str", "diverged_at_t": "float"})
+    return cols

@@ -14,7 +14,13 @@ def pyplot():
 
 def save(fig, path: Path, dpi: int = 120) -> Path:
     """Lay out, write and close a figure; returns its path."""
+    import os
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    pyplot().close(fig)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")      # written whole, then renamed
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+        pyplot().close(fig)
     return path

@@ -28,7 +28,7 @@ from vehicle.scenarios import load_scenario
 from .closed_loop import run_closed_loop
 from .crosscheck import crosscheck
 from .metrics import trajectory_metrics
-from .tables import file_label, format_frame
+from .tables import file_label, format_frame, write_text
 
 #: The CI-sized subset: scenario -> closed-loop steps.
 SUITE = {
@@ -79,7 +79,13 @@ def compute(scenario: str, steps: int, settings_changes: dict | None = None, con
         changes = {}
         for key, val in settings_changes.items():
             old = getattr(sc.settings, key)
-            changes[key] = tuple(np.broadcast_to(val, (len(old),)).astype(float)) if isinstance(old, tuple) else val
+            if isinstance(old, tuple) and isinstance(val, tuple) and len(val) not in (1, len(old)):
+                raise ValueError(f"--set {key}: {len(val)} values, but {sc.name} has {len(old)}")
+            if isinstance(old, tuple) and not isinstance(val, str):
+                vals = val if isinstance(val, tuple) else (val,)
+                changes[key] = tuple(float(v) for v in np.broadcast_to(vals, (len(old),)))
+            else:
+                changes[key] = val
         sc = sc.replace(settings=dataclasses.replace(sc.settings, **changes))
     df = run_closed_loop(sc, controller, steps=steps, plant=plant)
     m = trajectory_metrics(df, sc)
@@ -87,9 +93,12 @@ def compute(scenario: str, steps: int, settings_changes: dict | None = None, con
         per, _ = crosscheck(sc, steps=min(steps, 20), every=5, plant=plant)
         m["crosscheck_max_du_scaled"] = float(per.du_scaled.max())
         m["crosscheck_max_cost_gap"] = float(per.cost_gap.max())
-    rows = [{"metric": k, "value": v, "abs_tol": _tolerance(k)[0], "rel_tol": _tolerance(k)[1]} for k, v in m.items()
-            if not isinstance(v, str)]
-    return pd.DataFrame(rows).set_index("metric")
+    rows = [{"metric": k, "value": float(v), "abs_tol": _tolerance(k)[0], "rel_tol": _tolerance(k)[1]}
+            for k, v in m.items() if not isinstance(v, str)]
+    table = pd.DataFrame(rows).set_index("metric")
+    table.attrs.update(status=df.attrs["status"], diverged_reason=df.attrs.get("diverged_reason"),
+                       missing=[c for c in ("RI", "alpha_fl") if c in df and df[c].isna().all()])
+    return table
 
 
 def compare(new: pd.DataFrame, golden: pd.DataFrame) -> pd.DataFrame:
@@ -110,31 +119,86 @@ def compare(new: pd.DataFrame, golden: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows).set_index("metric")
 
 
+#: Metrics that stay NaN when the plant does not report what they are made of (marked missing).
+MISSING_OK = {"max_abs_RI": "RI", "violations_RI": "RI", "worst_RI": "RI", "max_abs_alpha": "alpha_fl",
+              "controller_added_alpha": "alpha_fl"}
+
+
+def read_table(path: Path) -> tuple[pd.DataFrame, dict]:
+    """A golden table and what it records of how it was made (``# steps = ...``, ``# set = ...``)."""
+    meta = {}
+    with open(path) as fh:
+        for line in fh:
+            if not line.startswith("#"):
+                break
+            key, _, val = line[1:].partition("=")
+            meta[key.strip()] = val.strip()
+    table = pd.read_csv(path, index_col="metric", comment="#")
+    out = {}
+    if "steps" in meta:
+        out["steps"] = int(meta["steps"])
+    if meta.get("set"):
+        from .cli_values import setting
+        out["set"] = dict(setting(item) for item in meta["set"].split(" "))
+    return table, out
+
+
+def _settings_text(changes: dict) -> str:
+    """--set values as the command line writes them (read back by ``cli_values.setting``)."""
+    def text(v):
+        if isinstance(v, tuple):
+            return ",".join(text(x) for x in v)
+        return str(v).lower() if isinstance(v, bool) else repr(v) if isinstance(v, float) else str(v)
+    return " ".join(f"{k}={text(v)}" for k, v in changes.items())
+
+
+def _refuse_non_finite(name: str, table: pd.DataFrame, traj_attrs: dict) -> None:
+    """--update writes only tables of completed runs with finite metrics (missing ones excepted)."""
+    if traj_attrs.get("status") == "diverged":
+        raise ValueError(f"{name}: the closed loop diverged ({traj_attrs.get('diverged_reason')}); "
+                         "no golden table written")
+    missing = set(traj_attrs.get("missing", ()))
+    for metric, value in table.value.items():
+        if not np.isfinite(value) and not (np.isnan(value) and MISSING_OK.get(metric) in missing):
+            raise ValueError(f"{name}: metric {metric} is {value}; no golden table written")
+
+
+INTERRUPT_HINT = "no golden table was written"
+
+
 def run(args) -> int:
+    from .cli_values import output_dir
     from .progress import Progress
     names = args.scenario or list(SUITE)
-    changes = {}
-    for item in args.set or []:
-        key, _, val = item.partition("=")
-        changes[key] = tuple(float(v) for v in val.split(",")) if "," in val else float(val)
+    for name in names:                       # every scenario checked before the first is run
+        load_scenario(name)
+    changes = dict(args.set or [])
     out_dir = Path(args.golden_dir) if args.golden_dir else golden_dir()
-    failed = []
+    if args.update:
+        output_dir(out_dir, "--golden-dir")
+    failed, written = [], []
     bar = Progress("regress")
     for i, name in enumerate(names):
-        steps = args.steps or SUITE.get(name, load_scenario(name).steps)
-        new = compute(name, steps, changes or None, args.controller, args.plant)
-        bar.update(i + 1, len(names), name)
         path = out_dir / golden_name(name, args.controller, args.plant)
+        golden, meta = (None, {}) if args.update or not path.exists() else read_table(path)
+        steps = args.steps or meta.get("steps") or SUITE.get(name, load_scenario(name).steps)
+        run_changes = {**meta.get("set", {}), **changes}
+        new = compute(name, steps, run_changes or None, args.controller, args.plant)
+        bar.update(i + 1, len(names), name)
         if args.update:
-            out_dir.mkdir(parents=True, exist_ok=True)
-            new.to_csv(path, float_format="%.10g")
-            print(f"\nwrote {path} ({len(new)} metrics, {steps} steps)")
+            _refuse_non_finite(name, new, new.attrs)
+            recorded = {}
+            if steps != SUITE.get(name, load_scenario(name).steps):
+                recorded["steps"] = steps
+            if run_changes:
+                recorded["set"] = _settings_text(run_changes)
+            written.append((path, new, recorded, steps))
             continue
-        if not path.exists():
+        if golden is None:
             print(f"\n{name}: no golden table at {path}; run 'latstab regress --update' on purpose")
             failed.append(name)
             continue
-        table = compare(new, pd.read_csv(path, index_col="metric"))
+        table = compare(new, golden)
         bad = table[~table.ok]
         if len(bad):
             failed.append(name)
@@ -142,6 +206,12 @@ def run(args) -> int:
         else:
             print(f"\n{name}: {len(table)} metrics within tolerance")
     bar.close()
+    # all or nothing: every table was computed and checked before the first is written
+    for path, new, recorded, steps in written:
+        head = "".join(f"# {k} = {v}\n" for k, v in recorded.items())
+        write_text(path, head + new.to_csv(float_format="%.10g"))
+        print(f"\nwrote {path} ({len(new)} metrics, {steps} steps"
+              + (f", recorded: {', '.join(f'{k} = {v}' for k, v in recorded.items())}" if recorded else "") + ")")
     if failed:
         print(f"\nREGRESSION in {failed}")
         return 1

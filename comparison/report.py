@@ -9,6 +9,7 @@ from pathlib import Path
 from vehicle.scenarios import load_scenario
 
 from .bench_realtime import machine
+from .tables import write_text
 from .compare import COLUMNS, compare_controllers, plot_comparison
 
 STYLE = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}
@@ -47,11 +48,11 @@ def build_report(scenarios, controllers=("realtime", "cftoc", "nmpc"), steps=Non
 
 def run(args) -> int:
     from .progress import Progress
+    from .cli_values import output_file
+    out = output_file(args.out, "--out")
     bar = Progress("report")
     text = build_report(args.scenario, tuple(args.controllers), args.steps, progress=bar.update, plant=args.plant)
     bar.close()
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
+    write_text(out, text)
     print(f"wrote {out} ({len(text) / 1e6:.1f} MB, self-contained)")
     return 0

@@ -10,16 +10,20 @@ from vehicle.scenarios import load_scenario
 from .closed_loop import run_closed_loop
 from .compare import plot_comparison
 from .metrics import closed_loop_cost, trajectory_metrics
-from .tables import file_label, format_frame
+from .tables import file_label, format_frame, write_csv
 
 
 def run(args) -> int:
     from .progress import Progress
+    from vehicle.plant import plant_states
+
+    from .cli_values import check_noise, output_dir
     sc = load_scenario(args.scenario)
+    noise = check_noise(args.noise, plant_states(sc.vehicle))
+    out = output_dir(Path(args.out_dir) / sc.name, "--out-dir")
     bar = Progress(f"run {sc.name}")
-    noise = dict(item.split("=") for item in (args.noise or []))
-    df = run_closed_loop(sc, args.controller, steps=args.steps, noise={k: float(v) for k, v in noise.items()},
-                         seed=args.seed, progress=bar.update, plant=args.plant)
+    df = run_closed_loop(sc, args.controller, steps=args.steps, noise=noise, seed=args.seed, progress=bar.update,
+                         plant=args.plant)
     bar.close()
     label = df.attrs["controller"]
     m = trajectory_metrics(df, sc)
@@ -30,9 +34,7 @@ def run(args) -> int:
     if df.attrs["status"] == "diverged":
         print(f"DIVERGED at t = {df.attrs['diverged_at_t']:.2f} s (step {df.attrs['diverged_at_step']}): "
               f"{df.attrs['diverged_reason']}")
-    out = Path(args.out_dir) / sc.name
     paths = plot_comparison(sc, {label: df}, out)
-    path = out / f"trajectory_{file_label(label)}.csv"
-    df.to_csv(path)
+    path = write_csv(df, out / f"trajectory_{file_label(label)}.csv")
     print(f"wrote {path} and {', '.join(str(p) for p in paths)}")
     return 1 if df.attrs["status"] == "diverged" else 0

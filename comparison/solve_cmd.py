@@ -9,7 +9,7 @@ from vehicle.scenarios import load_scenario
 
 from .closed_loop import ReferenceGenerator, run_closed_loop
 from .crosscheck import RecordingController
-from .tables import format_frame
+from .tables import format_frame, write_csv
 
 
 def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict | None = None, plant=None):
@@ -50,9 +50,13 @@ def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict
 
 
 def ipopt_options(items) -> dict:
-    """``KEY=VALUE`` strings as Ipopt options (numbers where they parse as numbers)."""
+    """Ipopt options from ``(key, value)`` pairs (the CLI's, typed by ``cli_values.ipopt_option``) or
+    ``KEY=VALUE`` strings (numbers where they parse as numbers)."""
     out = {}
     for item in items or []:
+        if isinstance(item, tuple):
+            out[item[0]] = item[1]
+            continue
         key, sep, val = item.partition("=")
         if not sep or not key:
             raise ValueError(f"--ipopt takes KEY=VALUE, got {item!r}")
@@ -68,6 +72,9 @@ def ipopt_options(items) -> dict:
 
 
 def run(args) -> int:
+    from .cli_values import output_file
+    if args.out:
+        output_file(args.out, "--out")
     sol, prob, stages = solve_at_step(args.scenario, args.step, args.formulation, ipopt_options(args.ipopt),
                                       plant=args.plant)
     print(format_frame(stages, f"{args.formulation} at step {args.step} of {args.scenario} "
@@ -75,6 +82,6 @@ def run(args) -> int:
     print(f"\nIpopt: {sol.status} ({sol.message}); {sol.iterations} iterations, {sol.solve_time * 1e3:.1f} ms; "
           f"cost {sol.cost:.8g}; largest slack {sol.slack.max(initial=0.0):.3g}")
     if args.out:
-        stages.to_csv(args.out)
+        write_csv(stages, args.out)
         print(f"wrote {args.out}")
     return 0 if sol.ok else 1

@@ -40,8 +40,13 @@ import time
 import tomllib
 from pathlib import Path
 
+from typing import Annotated, Union
+
 import numpy as np
 import pandas as pd
+from pydantic import BaseModel, ConfigDict, Field
+
+from vehicle.schemas import MAX_STEPS, suggest
 
 TIMING_PREFIX = "timing_"
 _KEY_KINDS = ("run", "controller", "model_error")
@@ -54,20 +59,88 @@ class SweepFileError(ValueError):
         super().__init__(f"{path}: field '{key}': {reason}" if key else f"{path}: {reason}")
 
 
-def _check_key(path, key):
-    if key in ("scenario", "plant"):
-        return
+class _SweepTop(BaseModel):
+    """The sweep file's top level (the design tables are checked key by key below)."""
+
+    model_config = ConfigDict(strict=True, extra="forbid")
+    name: Annotated[str, Field(min_length=1, max_length=200)] = None
+    description: str = ""
+    scenario: Annotated[str, Field(min_length=1)]
+    controllers: Annotated[list[Annotated[str, Field(min_length=1)]], Field(min_length=1, max_length=50)] = ["realtime"]
+    steps: Annotated[int, Field(ge=1, le=MAX_STEPS)] | None = None
+    plant: Annotated[str, Field(min_length=1)] | None = None
+    grid: dict = {}
+    random: dict = {}
+    fixed: dict = {}
+
+
+class _RandomN(BaseModel):
+    model_config = ConfigDict(strict=True)
+    n: Annotated[int, Field(ge=1, le=100000)]
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+
+#: run.<field> keys a sweep may vary (the scenario schema's types)
+RUN_KEYS = ("speed", "bank", "mu_scale", "state_error", "plant_tire")
+#: model_error.<field>: the plant's parameter is the controller's times this factor
+FACTOR = Annotated[float, Field(gt=0.0, le=100.0)]
+
+
+def _key_type(path, key):
+    """The type a design key's value must have (from the scenario schema), or SweepFileError."""
+    from vehicle.schemas import QUANTITIES, ControllerTable, RunTable
+    if key == "scenario":
+        return Annotated[str, Field(min_length=1)]
+    if key == "plant":
+        return Annotated[str, Field(min_length=1)]
     kind, _, name = key.partition(".")
     if kind not in _KEY_KINDS or not name:
-        raise SweepFileError(path, key, "keys are run.<field>, controller.<setting> or model_error.<vehicle field>")
-    from vehicle.params import VehicleParams
-    from vehicle.problem import MPCSettings
-    allowed = {"run": {"speed", "bank", "mu_scale", "state_error", "plant_tire"},
-               "controller": {f.name for f in dataclasses.fields(MPCSettings)},
-               "model_error": {f.name for f in dataclasses.fields(VehicleParams)
-                               if f.type in ("float", float)}}[kind]
-    if name not in allowed:
-        raise SweepFileError(path, key, f"unknown {kind} field; known: {sorted(allowed)}")
+        raise SweepFileError(path, key, "keys are scenario, plant, run.<field>, controller.<setting> or "
+                                        "model_error.<vehicle field>")
+    if kind == "run":
+        if name not in RUN_KEYS:
+            raise SweepFileError(path, key, f"unknown run field{suggest(name, RUN_KEYS)}; known: {list(RUN_KEYS)}")
+        return RunTable.model_fields[name].annotation if name != "plant_tire" else str
+    if kind == "controller":
+        fields = ControllerTable.model_fields
+        if name not in fields:
+            raise SweepFileError(path, key, f"unknown MPC setting{suggest(name, fields)}; known: {sorted(fields)}")
+        ann = fields[name].annotation
+        meta = fields[name].metadata
+        ann = Annotated[(ann, *meta)] if meta else ann
+        return Union[ann, float] if name in ("Q", "R", "P") else ann     # a scalar weight broadcasts
+    if name not in QUANTITIES:
+        raise SweepFileError(path, key, f"unknown numeric vehicle field{suggest(name, QUANTITIES)}")
+    return FACTOR
+
+
+def _check_value(path, where, tp, value):
+    from pydantic import ValidationError
+
+    from vehicle.schemas import adapter, first_error
+    try:
+        adapter(tp).validate_python(value)
+    except ValidationError as exc:
+        sub, reason = first_error(exc)
+        raise SweepFileError(path, where + (f"[{sub}]" if sub and sub[0].isdigit() else ""), reason) from None
+
+
+def _flatten(path, table: dict, where: str) -> dict:
+    """A design table's keys as ``kind.field``: quoted ("run.speed") and dotted (run.speed) keys alike;
+    one key given both ways is refused."""
+    out = {}
+    for key, value in table.items():
+        if isinstance(value, dict) and key in _KEY_KINDS:
+            for sub, v in value.items():
+                flat = f"{key}.{sub}"
+                if flat in out:
+                    raise SweepFileError(path, f"{where}.{flat}", "given twice (quoted and dotted)")
+                out[flat] = v
+        else:
+            if key in out:
+                raise SweepFileError(path, f"{where}.{key}", "given twice (quoted and dotted)")
+            out[key] = value
+    return out
 
 
 def run_id(params: dict) -> str:
@@ -84,9 +157,32 @@ def _check_plant(path, key, value):
         raise SweepFileError(path, key, exc.reason) from None
 
 
+def _scenario_ref(path, where: str, name: str):
+    """(what a worker loads: a shipped name or an absolute path, the content hash of the scenario and
+    its vehicle file) so that two files with one name, or an edited file, are different runs."""
+    from vehicle.scenarios import ScenarioFileError, load_scenario
+    given = Path(name)
+    if given.suffix == ".toml" or "/" in name or given.is_file():
+        given = given if given.is_absolute() else (Path(path).parent / given if not given.is_file() else given)
+        ref = str(given.resolve())
+    else:
+        ref = name
+    try:
+        sc = load_scenario(ref)
+    except (ScenarioFileError, ValueError) as exc:
+        raise SweepFileError(path, where, str(exc)) from None
+    digest = hashlib.sha1(Path(sc.path).read_bytes())
+    if sc.vehicle.path:
+        digest.update(Path(sc.vehicle.path).read_bytes())
+    return ref, digest.hexdigest()[:12], sc
+
+
 def load_sweep(path, plant: str | None = None) -> dict:
-    """Parse and validate a sweep file; returns ``{"name", "scenario", "controllers", "steps", "runs"}``."""
+    """Parse and validate a sweep file and every run of its design (each as the run would apply it)
+    before anything runs; returns ``{"name", "scenario", "controllers", "steps", "runs", "path"}``."""
     from importlib import resources
+
+    from vehicle.schemas import validate
     p = Path(str(path))
     if not p.exists() and not str(path).endswith(".toml"):
         p = Path(str(resources.files("latstab_data"))) / "sweeps" / f"{path}.toml"
@@ -96,80 +192,145 @@ def load_sweep(path, plant: str | None = None) -> dict:
         raw = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise SweepFileError(p, None, f"not valid TOML: {exc}") from None
-    known = {"name", "description", "scenario", "controllers", "steps", "grid", "random", "fixed", "seed", "plant"}
-    for key in raw:
-        if key not in known:
-            raise SweepFileError(p, key, f"unknown key; expected {sorted(known)}")
-    if "scenario" not in raw:
-        raise SweepFileError(p, "scenario", "required key is missing")
-    from vehicle.scenarios import load_scenario
-    base = load_scenario(raw["scenario"])
-    controllers = raw.get("controllers", ["realtime"])
+    top = validate(_SweepTop, raw, p, SweepFileError)
     from .controllers import CONTROLLERS
-    if not isinstance(controllers, list) or not controllers or any(
-            not isinstance(c, str) or (c not in CONTROLLERS and ":" not in c) for c in controllers):
-        raise SweepFileError(p, "controllers", f"must be a list from {CONTROLLERS} or module:attr, got {controllers!r}")
-    for c in controllers:
+    for i, c in enumerate(top.controllers):
+        if c in top.controllers[:i]:
+            raise SweepFileError(p, f"controllers[{i}]", f"repeats {c!r}")
         if ":" in c:
             from .plugins import PluginError, load_object
             try:
                 load_object(c, "controller")
             except PluginError as exc:
-                raise SweepFileError(p, "controllers", str(exc)) from None
-    steps = raw.get("steps")   # None: each run's scenario's own step count
-    if steps is not None and (not isinstance(steps, int) or steps < 1):
-        raise SweepFileError(p, "steps", f"must be a positive integer, got {steps!r}")
-    fixed = dict(raw.get("fixed", {}))
-    for key in fixed:
-        _check_key(p, key)
-    if plant is not None or "plant" in raw:
-        fixed["plant"] = plant if plant is not None else raw["plant"]
+                raise SweepFileError(p, f"controllers[{i}]", str(exc)) from None
+        elif c not in CONTROLLERS:
+            raise SweepFileError(p, f"controllers[{i}]", f"must be one of {CONTROLLERS} or module:attr, got {c!r}")
+    scenarios = {}
+    base_ref, base_sha, base = _scenario_ref(p, "scenario", top.scenario)
+    scenarios[base_ref] = (base_sha, base)
+    fixed = _flatten(p, top.fixed, "fixed")
+    for key, value in fixed.items():
+        _check_value(p, f"fixed.{key}", _key_type(p, key), value)
+    if plant is not None or top.plant is not None:
+        if "plant" in fixed:
+            raise SweepFileError(p, "fixed.plant", "the plant is given twice (also at the top level or --plant)")
+        fixed["plant"] = plant if plant is not None else top.plant
         _check_plant(p, "plant" if plant is None else "--plant", fixed["plant"])
     designs = []
-    grid = dict(raw.get("grid", {}))
+    grid = _flatten(p, top.grid, "grid")
     for key, values in grid.items():
-        _check_key(p, key)
+        tp = _key_type(p, key)
+        if key in fixed:
+            raise SweepFileError(p, f"grid.{key}", "given twice (also in fixed or as the plant)")
         if not isinstance(values, list) or not values:
-            raise SweepFileError(p, f"grid.{key}", "must be a non-empty list of values")
+            raise SweepFileError(p, f"grid.{key}", f"must be a non-empty list of values, got {values!r}")
+        for j, value in enumerate(values):
+            _check_value(p, f"grid.{key}[{j}]", tp, value)
+            if value in values[:j]:
+                raise SweepFileError(p, f"grid.{key}[{j}]", f"repeats the value {value!r}")
         if key == "scenario":
-            for name in values:
-                try:
-                    load_scenario(name)
-                except ValueError as exc:
-                    raise SweepFileError(p, "grid.scenario", str(exc)) from None
+            for j, name in enumerate(values):
+                ref, sha, sc = _scenario_ref(p, f"grid.scenario[{j}]", name)
+                scenarios[ref] = (sha, sc)
+                values[j] = ref
         if key == "plant":
             if plant is not None:
                 raise SweepFileError(p, "grid.plant", "--plant overrides the plant; drop one of them")
-            for value in values:
-                _check_plant(p, "grid.plant", value)
+            for j, value in enumerate(values):
+                _check_plant(p, f"grid.plant[{j}]", value)
     if grid:
         keys = sorted(grid)
         designs += [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
-    rnd = dict(raw.get("random", {}))
+    rnd = dict(top.random)
     if rnd:
-        n, seed = rnd.pop("n", None), rnd.pop("seed", 0)
-        if not isinstance(n, int) or n < 1:
-            raise SweepFileError(p, "random.n", "must be a positive integer")
-        rng = np.random.default_rng(seed)
+        head = validate(_RandomN, {k: rnd.pop(k) for k in ("n", "seed") if k in rnd}, p, SweepFileError, "random")
+        rnd = _flatten(p, rnd, "random")
+        rng = np.random.default_rng(head.seed)
         for key, rng_range in rnd.items():
-            _check_key(p, key)
-            if not (isinstance(rng_range, list) and len(rng_range) == 2 and rng_range[0] < rng_range[1]):
-                raise SweepFileError(p, f"random.{key}", "must be [low, high] with low < high")
+            tp = _key_type(p, key)
+            if key in fixed or key in grid:
+                raise SweepFileError(p, f"random.{key}", "given twice (also in fixed or grid)")
+            if key in ("scenario", "plant", "run.plant_tire") or not (
+                    isinstance(rng_range, list) and len(rng_range) == 2
+                    and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rng_range)
+                    and rng_range[0] < rng_range[1]):
+                raise SweepFileError(p, f"random.{key}", f"must be [low, high] numbers with low < high, got {rng_range!r}")
+            for j, v in enumerate(rng_range):
+                _check_value(p, f"random.{key}[{j}]", tp, float(v) if "controller.N" != key else v)
         keys = sorted(rnd)
-        for _ in range(n):
-            designs.append({k: float(rng.uniform(*rnd[k])) for k in keys})
+        if "controller.N" in rnd:
+            raise SweepFileError(p, "random.controller.N", "a horizon is an integer: sweep it in [grid]")
+        designs += [{k: float(rng.uniform(*rnd[k])) for k in keys} for _ in range(head.n)]
+    elif "random" in raw:
+        raise SweepFileError(p, "random.n", "required key is missing")
     if not designs:
         designs = [{}]
     runs = []
     for design in designs:
-        for ctrl in controllers:
-            params = {"scenario": base.name, **fixed, **design, "controller": ctrl, "steps": steps}
+        for ctrl in top.controllers:
+            params = {"scenario": base_ref, **fixed, **design, "controller": ctrl, "steps": top.steps}
+            params["scenario_sha"] = scenarios[params["scenario"]][0]
             runs.append({"run_id": run_id(params), **params})
     ids = [r["run_id"] for r in runs]
     if len(set(ids)) != len(ids):
         raise SweepFileError(p, "grid", "the design repeats a run (two identical parameter sets)")
-    return {"name": raw.get("name", p.stem), "scenario": base.name, "controllers": controllers, "steps": steps,
+    for r in runs:           # every run as execute_run will set it up: its errors now, not after hours
+        try:
+            apply_params(r, scenarios[r["scenario"]][1])
+        except (ValueError, TypeError) as exc:
+            where = ", ".join(f"{k} = {r[k]!r}" for k in r if "." in k or k in ("plant",)) or r["scenario"]
+            raise SweepFileError(p, None, f"the run with {where}: {' '.join(str(exc).split())}") from None
+    return {"name": top.name or p.stem, "scenario": base.name, "controllers": top.controllers, "steps": top.steps,
             "runs": runs, "path": str(p)}
+
+
+def apply_params(params: dict, sc=None):
+    """(scenario, plant vehicle or None) of a run's parameters, checked as the run applies them."""
+    from vehicle.scenarios import load_scenario
+
+    from .plants import make_plant
+    sc = sc or load_scenario(params["scenario"])
+    run_changes, ctrl_changes, plant_scale = {}, {}, {}
+    for key, val in params.items():
+        kind, dot, name = key.partition(".")
+        if not dot:  # run_id, scenario, scenario_sha, controller, steps, plant
+            continue
+        if kind == "run":
+            run_changes[name] = float(val) if name != "plant_tire" else val
+        elif kind == "controller":
+            old = getattr(sc.settings, name)
+            if isinstance(old, tuple) and not isinstance(val, (list, str)):
+                ctrl_changes[name] = tuple(float(v) for v in np.broadcast_to(float(val), (len(old),)))
+            else:
+                ctrl_changes[name] = tuple(val) if isinstance(val, list) else val
+        elif kind == "model_error":
+            plant_scale[name] = float(val)
+    if "bank" in run_changes and sc.reference.get("kind") == "oval":
+        raise ValueError("run.bank: the oval sets its own bank (its reference's bank_turn, bank_front, bank_back)")
+    if ctrl_changes:
+        from vehicle.problem import SettingsError
+        try:
+            run_changes["settings"] = dataclasses.replace(sc.settings, **ctrl_changes)
+        except SettingsError as exc:
+            raise ValueError(f"controller: {exc}") from None
+        s = run_changes["settings"]
+        n = 8 if sc.vehicle.model == "general_ev" else (6 if s.path_model else 5)
+        from vehicle.problem import decision_map
+        for k, want in (("Q", n), ("R", len(decision_map(s)[0]))):
+            if len(getattr(s, k)) != want:
+                raise ValueError(f"controller.{k}: {len(getattr(s, k))} weights, the model needs {want}")
+    sc = sc.replace(**run_changes)
+    plant = sc.vehicle.replace(**{k: getattr(sc.vehicle, k) * f for k, f in plant_scale.items()}) \
+        if plant_scale else None
+    if params.get("plant") not in (None, "latstab") or sc.plant.get("kind") != "latstab":
+        kind = params.get("plant") or sc.plant.get("kind")
+        if plant_scale:
+            raise ValueError(f"model_error: changes the latstab plant's vehicle; the plant here is {kind}")
+        if {"mu_scale", "plant_tire"} & set(run_changes):
+            raise ValueError(f"run.mu_scale and run.plant_tire apply to the latstab plant; the plant here is {kind}")
+    if params.get("plant") is not None and ":" not in str(params["plant"]):
+        make_plant(sc, params["plant"], plant)          # a kind that cannot drive this scenario fails here
+    return sc, plant
 
 
 def execute_run(params: dict, with_trajectory: bool = False):
@@ -183,28 +344,9 @@ def execute_run(params: dict, with_trajectory: bool = False):
     t0 = time.perf_counter()
     df = None
     try:
-        from vehicle.scenarios import load_scenario
         from .closed_loop import run_closed_loop
         from .metrics import trajectory_metrics
-        sc = load_scenario(params["scenario"])
-        run_changes, ctrl_changes, plant_scale = {}, {}, {}
-        for key, val in params.items():
-            kind, dot, name = key.partition(".")
-            if not dot:  # run_id, scenario, controller, steps, plant
-                continue
-            if kind == "run":
-                run_changes[name] = val
-            elif kind == "controller":
-                old = getattr(sc.settings, name)
-                ctrl_changes[name] = tuple(np.broadcast_to(val, (len(old),)).astype(float)) \
-                    if isinstance(old, tuple) and not isinstance(val, list) else (tuple(val) if isinstance(val, list) else val)
-            elif kind == "model_error":
-                plant_scale[name] = float(val)
-        if ctrl_changes:
-            run_changes["settings"] = dataclasses.replace(sc.settings, **ctrl_changes)
-        sc = sc.replace(**run_changes)
-        plant = sc.vehicle.replace(**{k: getattr(sc.vehicle, k) * f for k, f in plant_scale.items()}) \
-            if plant_scale else None
+        sc, plant = apply_params(params)
         df = run_closed_loop(sc, params["controller"], steps=params["steps"], plant_params=plant,
                              plant=params.get("plant"))
         row.update(trajectory_metrics(df, sc))
@@ -233,12 +375,63 @@ def done_ids(out: Path) -> set[str]:
     return {p.stem[len("part-"):] for p in out.glob("part-*.parquet")}
 
 
-def write_row(out: Path, row: dict) -> None:
-    """One row as its own Parquet part file, atomically."""
+def row_schema(spec: dict):
+    """The one pyarrow schema of a sweep's part files: every parameter of its design, status and error,
+    every metric the scenarios can give (:func:`comparison.metrics.metric_columns`) and the timings;
+    what a row lacks (an error row's metrics) is null.  ``pandas.read_parquet(folder)`` then reads
+    every column whichever part comes first."""
+    import pyarrow as pa
+
+    from vehicle.scenarios import load_scenario
+
+    from .metrics import metric_columns
+    types = {}
+    for r in spec["runs"]:
+        for k, v in r.items():
+            if v is None:
+                types.setdefault(k, None)
+            elif isinstance(v, bool):
+                types[k] = types.get(k) or pa.bool_()
+            elif isinstance(v, int) and types.get(k) in (None, pa.int64()):
+                types[k] = pa.int64()
+            elif isinstance(v, (int, float)):
+                types[k] = pa.float64()
+            else:
+                types[k] = pa.string()
+    types = {k: (t if t is not None else pa.int64()) for k, t in types.items()}
+    types.update(status=pa.string(), error=pa.string())
+    scenarios = [load_scenario(name) for name in sorted({r["scenario"] for r in spec["runs"]})]
+    for k, kind in metric_columns(scenarios).items():
+        types[k] = pa.string() if kind == "str" else pa.float64()
+    types["within_margins"] = pa.bool_()
+    for k in ("step_p50_ms", "step_max_ms", "run_s"):
+        types[TIMING_PREFIX + k] = pa.float64()
+    return pa.schema(list(types.items()))
+
+
+def write_row(out: Path, row: dict, schema=None) -> None:
+    """One row as its own Parquet part file, atomically (with ``schema``: every part alike)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
     out.mkdir(parents=True, exist_ok=True)
-    frame = pd.DataFrame([{k: (json.dumps(v) if isinstance(v, (list, tuple, dict)) else v) for k, v in row.items()}])
+    values = {k: (json.dumps(v) if isinstance(v, (list, tuple, dict)) else v) for k, v in row.items()}
+    if schema is None:
+        table = pa.Table.from_pandas(pd.DataFrame([values]), preserve_index=False)
+    else:
+        extra = sorted(set(values) - set(schema.names))
+        if extra:
+            raise ValueError(f"row {row['run_id']}: columns outside the sweep's schema: {extra}")
+        cols = {}
+        for f in schema:
+            v = values.get(f.name)
+            if v is not None and pa.types.is_floating(f.type):
+                v = float(v)
+            elif v is not None and pa.types.is_string(f.type):
+                v = str(v)
+            cols[f.name] = [v]
+        table = pa.Table.from_pydict(cols, schema=schema)
     tmp = out / f".part-{row['run_id']}.parquet.tmp"
-    frame.to_parquet(tmp, index=False)
+    pq.write_table(table, tmp)
     os.replace(tmp, out / f"part-{row['run_id']}.parquet")
 
 
@@ -275,6 +468,9 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
     from dask.distributed import Client, LocalCluster, as_completed
     spec = load_sweep(sweep) if not isinstance(sweep, dict) else sweep
     out = Path(out)
+    from .cli_values import output_dir
+    output_dir(out, "--out")
+    schema = row_schema(spec)
     done = done_ids(out)
     todo = [r for r in spec["runs"] if r["run_id"] not in done]
     counts = {"total": len(spec["runs"]), "skipped": len(spec["runs"]) - len(todo), "ran": 0, "errors": 0,
@@ -303,7 +499,7 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
                 row = {**params, "status": "error", "error": f"{type(exc).__name__}: {exc}"}
             if traj is not None:
                 write_trajectory(out, row["run_id"], traj)
-            write_row(out, row)
+            write_row(out, row, schema)
             counts["ran"] += 1
             counts["errors"] += row.get("status") == "error"
             counts["diverged"] += row.get("status") == "diverged"
@@ -317,12 +513,20 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
 
 
 def run(args) -> int:
+    from .cli_values import interrupted, output_dir
     from .progress import Progress
     spec = load_sweep(args.sweep, plant=args.plant)
+    output_dir(args.out, "--out")
     bar = Progress(f"sweep {spec['name']}")
     t0 = time.perf_counter()
-    counts = run_sweep(spec, args.out, args.scheduler, args.workers, progress=bar.update,
-                       trajectories=args.trajectories)
+    try:
+        counts = run_sweep(spec, args.out, args.scheduler, args.workers, progress=bar.update,
+                           trajectories=args.trajectories)
+    except KeyboardInterrupt:
+        bar.close()
+        done = len(done_ids(Path(args.out)) & {r["run_id"] for r in spec["runs"]})
+        return interrupted(f"{done} of {len(spec['runs'])} runs are written to {args.out}; "
+                           "run the same command again to resume")
     bar.close()
     wall = time.perf_counter() - t0
     rate = counts["ran"] / wall * 60 if counts["ran"] else 0.0

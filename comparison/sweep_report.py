@@ -79,7 +79,8 @@ def run(args) -> int:
     timing = [c for c in df.columns if c.startswith(TIMING_PREFIX)]
     if timing:
         print(format_frame(df[timing].describe().loc[["50%", "max"]], "\ntiming", 4))
-    paths = plot(df, Path(args.out_dir))
+    from .cli_values import output_dir
+    paths = plot(df, output_dir(args.out_dir, "--out-dir"))
     if paths:
         print("wrote " + ", ".join(str(p) for p in paths))
     return 0

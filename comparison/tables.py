@@ -28,3 +28,31 @@ def format_frame(df: pd.DataFrame, title: str | None = None, digits: int = 5) ->
 def file_label(name: str) -> str:
     """A controller or plant name as a file-name part (``module:attr`` -> ``module-attr``)."""
     return "".join(c if c.isalnum() or c in "-_." else "-" for c in name)
+
+
+def write_csv(df, path, **kwargs):
+    """``df.to_csv`` to a temporary name, then renamed: a failure leaves no half-written file."""
+    import os
+    from pathlib import Path
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        df.to_csv(tmp, **kwargs)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_text(path, text: str):
+    """A text file written to a temporary name, then renamed."""
+    import os
+    from pathlib import Path
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path

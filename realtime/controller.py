@@ -15,6 +15,7 @@ says so; a plan that needs slack is returned and flagged.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -84,6 +85,8 @@ class StepResult:
     cost: float
     problem: MPCProblem = field(repr=False)
     solution: QPSolution = field(repr=False, default=None)
+    #: why the step is not what the solver returned (a non-finite answer, replaced by the fallback)
+    message: str = ""
 
 
 class RealtimeMPC:
@@ -164,6 +167,14 @@ class RealtimeMPC:
         else:
             flags.append("fallback")
             u_plan = self._fallback(problem)
+        message = ""
+        if not np.isfinite(u_plan).all():       # never hand on a non-finite plan, whatever the status said
+            message = f"the {sol.phase or 'solver'} answer was not finite (status {sol.status}); fallback applied"
+            sol = dataclasses.replace(sol, status="error")
+            flags = [f for f in flags if f != "inaccurate"] + ["fallback"]
+            u_plan = self._fallback(problem)
+            if not np.isfinite(u_plan).all():
+                u_plan = np.zeros((problem.N, problem.m))
         X = problem.simulate(u_plan)                 # once per step: slack, plan and cost all use it
         slack = sol.slack if "fallback" not in flags else problem.violation(X[1:])
         scale = np.maximum(np.maximum(np.abs(problem.h_lb), np.abs(problem.h_ub)), 1e-12)
@@ -176,6 +187,7 @@ class RealtimeMPC:
             timings={"build": t1 - t0, "condense": t2 - t1, "solve": t3 - t2}, slack=slack,
             max_slack={name: float(slack[:, i].max(initial=0.0)) for i, name in enumerate(problem.constraint_names)},
             cost=problem.cost(u_plan, X), problem=problem, solution=sol if "fallback" not in flags else None,
+            message=message,
         )
         self._prev = result
         return result

@@ -26,7 +26,12 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
 from .datafiles import read_toml, shipped
+from .schemas import QUANTITIES, suggest, validate
 
 GRAVITY = 9.81  # m/s^2, the value the paper's authors used
 
@@ -247,40 +252,37 @@ class VehicleParams:
         return VehicleParams(**values)
 
 
-def _check_value(where, key, value, check):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise VehicleFileError(where, key, f"must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise VehicleFileError(where, key, f"must be finite, got {value}")
-    bad = {
-        "pos": (value <= 0, "must be > 0"),
-        "nonneg": (value < 0, "must be >= 0"),
-        "mu": (not 0 < value <= 3, "friction coefficient must be in (0, 3]"),
-        "unit": (not 0 < value <= 1, "must be in (0, 1]"),
-        "unit_open": (not 0 < value < 1, "must be in (0, 1)"),
-        "angle": (not 0 < value < math.pi / 2, "angle must be in (0, pi/2) rad"),
-        "lt1": (value >= 1, "must be < 1 (E >= 1 makes the magic formula non-monotone)"),
-        "finite": (False, ""),
-    }[check]
-    if bad[0]:
-        raise VehicleFileError(where, key, f"{bad[1]}, got {value}")
+def _check_value(where, key, value, check=None):
+    """Refuse a value that is not a finite number in the quantity's plausible range
+    (:data:`vehicle.schemas.QUANTITIES`: units and ranges live there, once)."""
+    why = QUANTITIES["I_xx" if key == "I_xx_roll" else key].check(value)
+    if why:
+        raise VehicleFileError(where, key, why)
+
+
+class _Entry(BaseModel):
+    """One vehicle-file entry ``{ value = ..., unit = "...", source = "..." [, about = "..."] }``."""
+
+    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
+    value: float
+    unit: str
+    source: Annotated[str, Field(min_length=1)]
+    about: Literal["roll_axis", "cg"] | None = None
 
 
 def _quantity(path, raw, key, unit):
     entry = raw[key]
-    if not isinstance(entry, dict) or "value" not in entry:
-        raise VehicleFileError(path, key, 'must be an inline table { value = ..., unit = "...", source = "..." }')
-    extra = set(entry) - {"value", "unit", "source", "about"}
-    if extra:
-        raise VehicleFileError(path, key, f"unknown sub-key(s) {sorted(extra)}")
-    if entry.get("unit") != unit:
-        raise VehicleFileError(path, key, f"unit must be {unit!r}, got {entry.get('unit')!r}")
-    if not entry.get("source"):
-        raise VehicleFileError(path, key, "a source (table, authors' code, derived or assumed) is required")
-    value = entry["value"]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise VehicleFileError(path, key, f"value must be a number, got {value!r}")
-    return float(value), str(entry["source"])
+    if not isinstance(entry, dict):
+        raise VehicleFileError(path, key, 'must be an inline table { value = ..., unit = "...", source = "..." }, '
+                                          f"got {entry!r}")
+    e = validate(_Entry, entry, path, VehicleFileError, key)
+    if e.unit != unit:
+        raise VehicleFileError(path, f"{key}.unit", f"must be {unit!r} (files in other units are refused, not "
+                                                    f"converted), got {e.unit!r}")
+    if "about" in e.model_fields_set and key != "I_xx":
+        raise VehicleFileError(path, f"{key}.about", "only I_xx takes 'about'")
+    _check_value(path, key, e.value)
+    return float(e.value), e.source
 
 
 def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
@@ -295,10 +297,13 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
     values: dict[str, Any] = {}
     sources: dict[str, str] = {}
     for key in ("name", "model"):
-        if key not in raw or not isinstance(raw[key], str):
-            raise VehicleFileError(path, key, "required string is missing")
+        if key not in raw:
+            raise VehicleFileError(path, key, "required key is missing")
+        if not isinstance(raw[key], str) or not raw[key]:
+            raise VehicleFileError(path, key, f"must be a non-empty string, got {raw[key]!r}")
         values[key] = raw.pop(key)
-    raw.pop("description", None)
+    if not isinstance(raw.pop("description", ""), str):
+        raise VehicleFileError(path, "description", "must be a string")
     for key, default in (("tire_model", "dugoff"), ("dugoff_form", "tan")):
         value = raw.pop(key, default)
         if not isinstance(value, str):
@@ -309,9 +314,7 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
     unknown = set(raw) - known
     if unknown:
         key = sorted(unknown)[0]
-        close = [k for k in known if k.lower() == key.lower() or k.replace("_", "") == key.replace("_", "")]
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise VehicleFileError(path, key, f"unknown field{hint}")
+        raise VehicleFileError(path, key, f"unknown field{suggest(key, sorted(known | {'tire_model', 'dugoff_form'}))}")
 
     optional = {"pacejka_C", "pacejka_E"} | (set(_NEEDED_BY_EV_ONLY) if values["model"] != "general_ev" else set())
     for key, (unit, _check, _desc) in _NUMERIC_FIELDS.items():
@@ -320,7 +323,6 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
                 continue
             raise VehicleFileError(path, key, f"required field is missing ({_desc}, in {unit})")
         values[key], sources[key] = _quantity(path, raw, key, unit)
-        _check_value(path, key, values[key], _check)
     if "I_w" not in values:
         values["I_w"] = 1.0  # unused by the VHS model (no wheel states)
         sources["I_w"] = "unused placeholder: the VHS model has no wheel-spin states"
@@ -330,7 +332,6 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
     if _INERTIA[0] not in raw:
         raise VehicleFileError(path, "I_xx", "required field is missing (roll inertia, in kg m^2)")
     i_xx, sources["I_xx"] = _quantity(path, raw, "I_xx", _INERTIA[1])
-    _check_value(path, "I_xx", i_xx, "pos")
     about = raw["I_xx"].get("about")
     if about == "roll_axis":
         values["I_xx_roll"] = i_xx
@@ -348,9 +349,8 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
             if key not in raw:
                 raise VehicleFileError(path, key, "required with the spring-damper suspension form")
         q = {k: _quantity(path, raw, k, _ROLL_FORMS[k][0]) for k in ("k_s", "b_s", "l_s")}
-        for k, (v, s) in q.items():
-            _check_value(path, k, v, _ROLL_FORMS[k][1])
-            sources[k] = s
+        for k, (_v, src) in q.items():
+            sources[k] = src
         values["k_phi"] = q["k_s"][0] * q["l_s"][0] ** 2 / 2
         values["c_phi"] = q["b_s"][0] * q["l_s"][0] ** 2 / 2
         sources["k_phi"] = sources["c_phi"] = "derived: k_s l_s^2/2, b_s l_s^2/2 (MODEL_NOTES 2)"
@@ -359,7 +359,6 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
             if key not in raw:
                 raise VehicleFileError(path, key, "required field is missing (or give k_s, b_s, l_s)")
             values[key], sources[key] = _quantity(path, raw, key, _ROLL_FORMS[key][0])
-            _check_value(path, key, values[key], _ROLL_FORMS[key][1])
     return VehicleParams(**values, sources=sources, path=str(path))
 
 
@@ -372,9 +371,8 @@ def _heights(path, raw, values, sources) -> None:
                                           "the third follows from m h_cg = m_s (h_ra + h_s) + m_u h_u")
     h = {}
     for key in given:
-        unit, check, _desc = _HEIGHTS[key]
+        unit = _HEIGHTS[key][0]
         h[key], sources[key] = _quantity(path, raw, key, unit)
-        _check_value(path, key, h[key], check)
     m, m_s, h_u = values["m"], values["m_s"], values["h_u"]
     if "h_cg" in h:
         h_sprung = (m * h["h_cg"] - (m - m_s) * h_u) / m_s

@@ -444,10 +444,22 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     """
     plant_x = np.asarray(plant_x, float)
     W0 = np.asarray(W0, float)
+    names = plant_states(p)
+    if plant_x.shape != (len(names),) or W0.shape != (8,):
+        raise ValueError(f"plant state must have shape ({len(names)},) (order {names}) and W0 (8,) (order "
+                         f"{ACTUATORS}), got {plant_x.shape} and {W0.shape}")
     # a sum is finite only if every term is (NaN and inf propagate); the elementwise test decides otherwise
     if not math.isfinite(plant_x.sum() + W0.sum()) and not (np.isfinite(plant_x).all() and np.isfinite(W0).all()):
         raise ValueError(f"plant state or actuation is not finite: x={plant_x}, W0={W0}")
-    names = plant_states(p)
+    _check_actuation(p, W0)
+    for what, v in (("bank", bank), ("y_ref", y_ref), ("psi_ref", psi_ref)):
+        if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v)):
+            raise ValueError(f"{what} must be a finite number, got {v!r}")
+    if abs(bank) >= 0.8:
+        raise ValueError(f"bank must be within +-0.8 rad, got {bank!r}")
+    kap = np.asarray(kappa, float)
+    if not (kap.ndim == 0 or kap.shape == (settings.N,)) or not np.isfinite(kap).all():
+        raise ValueError(f"kappa must be a finite curvature [1/m], scalar or ({settings.N},), got {kappa!r}")
     u = check_speed(plant_x[names.index("u")])
     N = settings.N
     tire = tire or _default_tire(p)          # once here, not in every stage's operating point
@@ -529,6 +541,20 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         info={"linearization": mode, "speed": u, "tires": op0.tires,
               "time_invariant": time_invariant},
     )
+
+
+def _check_actuation(p: VehicleParams, W0: np.ndarray) -> None:
+    """W0 (the actuation applied) within the vehicle's actuator limits; a command beyond them would be
+    held over the horizon and passed on (a steer of 1e30 rad is no car's)."""
+    steer, torque = W0[1::2], W0[0::2]
+    tol_s = 1e-6 * p.delta_max
+    tol_q = 1e-6 * max(1.0, abs(p.Q_max), abs(p.Q_min))
+    for i, w in enumerate(WHEELS):
+        if abs(steer[i]) > p.delta_max + tol_s:
+            raise ValueError(f"W0 steer_{w} = {steer[i]:.6g} rad is beyond the vehicle's delta_max = {p.delta_max} rad")
+        if not p.Q_min - tol_q <= torque[i] <= p.Q_max + tol_q:
+            raise ValueError(f"W0 torque_{w} = {torque[i]:.6g} N m is outside [Q_min, Q_max] = "
+                             f"[{p.Q_min}, {p.Q_max}] N m")
 
 
 def _needed_slack(st: dict, X_prev) -> bool:

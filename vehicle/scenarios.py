@@ -48,6 +48,7 @@ from pathlib import Path
 from .datafiles import read_toml, shipped
 from .params import VehicleParams, load_vehicle
 from .problem import MPCSettings, SettingsError, decision_map, paper_settings
+from .schemas import ScenarioFile, validate
 PLANT_TIRES = ("dugoff", "dugoff_small_angle", "pacejka", "linear")
 
 
@@ -122,19 +123,19 @@ class Scenario:
         return self.settings.dt
 
     def replace(self, **changes) -> "Scenario":
-        """A copy with fields changed."""
+        """A copy with fields changed.  A new ``bank`` re-lays a smooth checkpoint line across it (its
+        trims depend on it); the oval sets its own bank and refuses one."""
         vals = {f.name: getattr(self, f.name) for f in fields(self)}
         vals.update(changes)
+        if "bank" in changes and changes["bank"] != self.bank:
+            track = self.reference.get("track")
+            if self.reference.get("kind") == "oval":
+                raise ValueError("the oval sets its own bank (reference.bank_turn, bank_front, bank_back)")
+            if track is not None and "reference" not in changes:
+                from .track import CheckpointPath
+                vals["reference"] = {**self.reference, "track": CheckpointPath(self.reference["checkpoints"],
+                                                                               bank=float(changes["bank"]))}
         return Scenario(**vals)
-
-
-_RUN = {"speed": (float, lambda v: v >= 1.0, "must be >= 1 m/s"),
-        "steps": (int, lambda v: 1 <= v <= 100000, "must be an integer in 1..100000"),
-        "bank": (float, lambda v: abs(v) < 0.8, "must be within +-0.8 rad"),
-        "mu_scale": (float, lambda v: 0 < v <= 2, "must be in (0, 2]"),
-        "state_error": (float, lambda v: 0 <= v < 0.5, "must be in [0, 0.5)"),
-        "plant_tire": (str, lambda v: v in PLANT_TIRES, f"must be one of {PLANT_TIRES}"),
-        "hold_speed": (bool, lambda v: True, "")}
 
 
 def _typed(path, key, value, kind):
@@ -152,51 +153,26 @@ def _typed(path, key, value, kind):
 
 
 def parse_scenario(raw: dict, path) -> Scenario:
-    """Validate a parsed scenario document."""
-    raw = dict(raw)
-    known = {"name", "description", "vehicle", "vehicle_changes", "run", "controller", "reference", "initial", "plant"}
-    for key in raw:
-        if key not in known:
-            raise ScenarioFileError(path, key, f"unknown key; expected {sorted(known)}")
-    for key in ("name", "vehicle", "run", "reference"):
-        if key not in raw:
-            raise ScenarioFileError(path, key, "required key is missing")
-    vehicle_ref = raw["vehicle"]
-    if isinstance(vehicle_ref, str) and ("/" in vehicle_ref or vehicle_ref.endswith(".toml")):
+    """Validate a parsed scenario document (:class:`vehicle.schemas.ScenarioFile`, then the checks
+    that need the vehicle and the settings)."""
+    doc = validate(ScenarioFile, raw, path, ScenarioFileError)
+    vehicle_ref = doc.vehicle
+    if "/" in vehicle_ref or vehicle_ref.endswith(".toml"):
         vp = Path(vehicle_ref)
         vehicle_ref = str(vp if vp.is_absolute() else Path(path).parent / vp)
     vehicle = load_vehicle(vehicle_ref)
-    changes = dict(raw.get("vehicle_changes", {}))
-    if changes:
-        numeric = {f.name for f in fields(VehicleParams) if f.type in ("float", float)}
-        for key, value in changes.items():
-            if key not in numeric:
-                raise ScenarioFileError(path, f"vehicle_changes.{key}", "unknown numeric vehicle field")
-            changes[key] = _typed(path, f"vehicle_changes.{key}", value, float)
+    if doc.vehicle_changes:
         try:
-            vehicle = vehicle.replace(**changes)
+            vehicle = vehicle.replace(**{k: float(v) for k, v in doc.vehicle_changes.items()})
         except ValueError as exc:
-            raise ScenarioFileError(path, "vehicle_changes", str(exc)) from None
-    run = dict(raw["run"])
-    vals = {}
-    for key, item in run.items():
-        if key not in _RUN:
-            raise ScenarioFileError(path, f"run.{key}", f"unknown key; expected {sorted(_RUN)}")
-        kind, ok, why = _RUN[key]
-        v = _typed(path, f"run.{key}", item, kind)
-        if not ok(v):
-            raise ScenarioFileError(path, f"run.{key}", f"{why}, got {v!r}")
-        vals[key] = v
-    for key in ("speed", "steps"):
-        if key not in vals:
-            raise ScenarioFileError(path, f"run.{key}", "required key is missing")
-    ctrl = dict(raw.get("controller", {}))
-    allowed = {f.name for f in fields(MPCSettings)}
-    for key, value in ctrl.items():
-        if key not in allowed:
-            raise ScenarioFileError(path, f"controller.{key}", f"unknown MPC setting; known: {sorted(allowed)}")
-        if isinstance(value, list):
-            ctrl[key] = tuple(value)
+            raise ScenarioFileError(path, "vehicle_changes", getattr(exc, "reason", str(exc))) from None
+    run = doc.run
+    vals = {k: getattr(run, k) for k in run.model_fields_set}
+    vals["speed"], vals["steps"] = float(run.speed), run.steps
+    for key in ("bank", "mu_scale", "state_error"):
+        if key in vals:
+            vals[key] = float(vals[key])
+    ctrl = doc.controller.given()
     try:
         settings = paper_settings(vehicle, **ctrl)
         decisions, _ = decision_map(settings)
@@ -212,35 +188,29 @@ def parse_scenario(raw: dict, path) -> Scenario:
                                     f"has {len(getattr(settings, key))} weights but the model has {want} {what}")
     if not isinstance(settings.P, str) and len(settings.P) != states:
         raise ScenarioFileError(path, "controller.P", f"has {len(settings.P)} weights but the model has {states} states")
-    ref = dict(raw["reference"])
-    kind = ref.get("kind")
-    if kind == "checkpoints":
-        cps = ref.get("checkpoints")
-        if (not isinstance(cps, list) or not cps
-                or not all(isinstance(c, list) and len(c) == 2 and all(isinstance(v, (int, float)) for v in c) for c in cps)):
-            raise ScenarioFileError(path, "reference.checkpoints", "must be a list of [x, y] pairs in m")
-        xs = [c[0] for c in cps]
-        if any(b <= a for a, b in zip(xs, xs[1:])) or xs[0] <= 0:
-            raise ScenarioFileError(path, "reference.checkpoints", "x must be positive and increase")
-        ref["checkpoints"] = tuple((float(a), float(b)) for a, b in cps)
+    r = doc.reference
+    ref = {"kind": r.kind}
+    if r.kind == "checkpoints":
         if vehicle.model != "vhs":
             raise ScenarioFileError(path, "reference.kind", "checkpoints need a VHS vehicle")
+        ref["checkpoints"] = tuple((float(a), float(b)) for a, b in r.checkpoints)
         styles = ("smooth", "lines") if settings.path_model else ("paper",)
-        style = ref.get("path", styles[0])
+        style = r.path or styles[0]
         if style not in styles:
             model = "path-tracking model" if settings.path_model else "5-state model (path_model = false)"
             raise ScenarioFileError(path, "reference.path", f"with the {model} must be one of {styles}, got {style!r}")
         ref["path"] = style
         if style == "smooth":
             from .track import CheckpointPath
-            ref["track"] = CheckpointPath(ref["checkpoints"], bank=vals.get("bank", 0.0))
-    elif kind == "oval":
+            try:
+                ref["track"] = CheckpointPath(ref["checkpoints"], bank=vals.get("bank", 0.0))
+            except ValueError as exc:
+                raise ScenarioFileError(path, "reference.checkpoints", str(exc)) from None
+    elif r.kind == "oval":
         if vehicle.model != "vhs":
             raise ScenarioFileError(path, "reference.kind", "the oval needs a VHS vehicle")
-        geom = {}
-        for key in ("radius", "straight", "bank_turn", "bank_front", "bank_back"):
-            if key in ref:
-                geom[key] = _typed(path, f"reference.{key}", ref[key], float)
+        geom = {k: float(getattr(r, k)) for k in r.model_fields_set if k != "kind"}
+        ref.update(geom)
         try:
             from .track import Oval
             ref["track"] = Oval(**geom)
@@ -248,36 +218,18 @@ def parse_scenario(raw: dict, path) -> Scenario:
             raise ScenarioFileError(path, "reference", str(exc)) from None
         if not settings.path_model:
             raise ScenarioFileError(path, "controller.path_model", "the oval needs the path-tracking model (true)")
-    elif kind == "yaw_rate":
-        if not isinstance(ref.get("delta_d"), (int, float)) or abs(ref["delta_d"]) > 1:
-            raise ScenarioFileError(path, "reference.delta_d", "must be a steer angle in rad within +-1")
-        ref["delta_d"] = float(ref["delta_d"])
+        if "bank" in vals:
+            raise ScenarioFileError(path, "run.bank", "the oval sets its own bank (reference.bank_turn, bank_front, "
+                                                      "bank_back); run.bank would be ignored")
     else:
-        raise ScenarioFileError(path, "reference.kind", f"must be 'checkpoints', 'oval' or 'yaw_rate', got {kind!r}")
-    extra = set(ref) - {"kind", "checkpoints", "path", "delta_d", "track", "radius", "straight", "bank_turn",
-                        "bank_front", "bank_back"}
-    if extra:
-        raise ScenarioFileError(path, f"reference.{sorted(extra)[0]}", "unknown key")
-    init = dict(raw.get("initial", {}))
-    torque, omega, start_trim = (0.0, 0.0, 0.0, 0.0), None, True
-    for key, value in init.items():
-        if key == "torque":
-            if not (isinstance(value, list) and len(value) == 4 and all(isinstance(v, (int, float)) for v in value)):
-                raise ScenarioFileError(path, "initial.torque", "must be 4 torques [N m] (fl, fr, rl, rr)")
-            torque = tuple(float(v) for v in value)
-        elif key == "omega":
-            omega = _typed(path, "initial.omega", value, float)
-            if omega <= 0:
-                raise ScenarioFileError(path, "initial.omega", "must be > 0 rad/s")
-        elif key == "trim":
-            if not isinstance(value, bool):
-                raise ScenarioFileError(path, "initial.trim", f"must be true or false, got {value!r}")
-            if vehicle.model != "vhs":
-                raise ScenarioFileError(path, "initial.trim", "only the VHS car starts in a trim")
-            start_trim = value
-        else:
-            raise ScenarioFileError(path, f"initial.{key}", "unknown key; expected torque, omega, trim")
-    plant = parse_plant(raw.get("plant", {}), path, "plant")
+        ref["delta_d"] = float(r.delta_d)
+    init = doc.initial
+    if "trim" in init.model_fields_set and vehicle.model != "vhs":
+        raise ScenarioFileError(path, "initial.trim", "only the VHS car starts in a trim")
+    torque = tuple(float(v) for v in init.torque)
+    omega = None if init.omega is None else float(init.omega)
+    start_trim = init.trim
+    plant = parse_plant(doc.plant, path, "plant")
     if "tire" in plant:
         if "plant_tire" in vals:
             raise ScenarioFileError(path, "plant.tire", "given twice (also as run.plant_tire)")

@@ -1,5 +1,6 @@
 """Dask sweeps: deterministic rows, resumable after a kill, failures recorded as rows."""
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -93,25 +94,37 @@ def test_trajectories_are_kept_and_the_dataset_reads_with_pandas(tmp_path):
         assert len(traj) == 6 and {"t", "r", "r_d", "torque_rl"} <= set(traj.columns)
 
 
-def test_failing_run_is_a_row_not_the_end(tmp_path):
+def test_failing_run_is_a_row_not_the_end(tmp_path, monkeypatch):
+    """A run that fails while running (a user's plant raising) is an error row; the others go on.
+    (Bad values, like a speed of 0.5 m/s, are refused when the sweep file is loaded.)"""
+    (tmp_path / "boom.py").write_text(
+        "from comparison.user_example import BicyclePlant\n\n"
+        "class Boom(BicyclePlant):\n"
+        "    def step(self, state, command, dt, env=None):\n"
+        "        raise RuntimeError('boom')\n")
+    monkeypatch.chdir(tmp_path)
     sweep = tmp_path / "bad.toml"
-    sweep.write_text('scenario = "dallara_overtake_nominal"\nsteps = 5\n[grid]\n"run.speed" = [0.5, 50.0]\n')
+    sweep.write_text('scenario = "dallara_overtake_nominal"\nsteps = 5\n[grid]\nplant = ["latstab", "boom:Boom"]\n')
     counts = run_sweep(load_sweep(sweep), tmp_path / "o", workers=1)
-    rows = read_results(tmp_path / "o").set_index("run.speed")
-    assert counts["errors"] == 1 and rows.loc[0.5, "status"] == "error" and "minimum" in rows.loc[0.5, "error"]
-    assert rows.loc[50.0, "status"] == "ok"
+    rows = read_results(tmp_path / "o").set_index("plant")
+    assert counts["errors"] == 1 and rows.loc["boom:Boom", "status"] == "error" and "boom" in rows.loc["boom:Boom", "error"]
+    assert rows.loc["latstab", "status"] == "ok"
+    # one schema for every part: the error row's metrics are null, not missing columns
+    assert rows.loc["boom:Boom", "rms_e_y"] != rows.loc["boom:Boom", "rms_e_y"]
+    whole = pd.read_parquet(tmp_path / "o")
+    assert {"rms_e_y", "max_abs_RI", "within_margins"} <= set(whole.columns) and len(whole) == 2
 
 
 @pytest.mark.parametrize("text, key", [
     ('scenario = "dallara_overtake_nominal"\n[grid]\n"run.sped" = [1.0]\n', "run.sped"),
     ('scenario = "dallara_overtake_nominal"\n[grid]\n"controller.horizon" = [1]\n', "controller.horizon"),
     ('scenario = "dallara_overtake_nominal"\n[random]\nn = 0\n', "random.n"),
-    ('scenario = "dallara_overtake_nominal"\ncontrollers = ["fast"]\n', "controllers"),
+    ('scenario = "dallara_overtake_nominal"\ncontrollers = ["fast"]\n', "controllers[0]"),
 ])
 def test_bad_sweep_files(tmp_path, text, key):
     path = tmp_path / "s.toml"
     path.write_text(text)
-    with pytest.raises(SweepFileError, match=f"'{key}'"):
+    with pytest.raises(SweepFileError, match=re.escape(f"'{key}'")):
         load_sweep(path)
 
 

@@ -10,6 +10,7 @@ from hypothesis import given, settings, strategies as st
 
 import vehicle as V
 from vehicle.params import _NUMERIC_FIELDS
+from vehicle.schemas import QUANTITIES
 
 DATA = Path(str(resources.files("latstab_data"))) / "vehicles"
 
@@ -49,9 +50,9 @@ def test_user_file_anywhere_loads_the_same(tmp_path, dallara):
     (r"^C_alpha ", "C_alfa ", "C_alfa", "unknown field"),
     (r"^l_f *= \{ value = [0-9.]+", "l_f = { value = nan", "l_f", "finite"),
     (r"^m_s *= \{ value = [0-9.]+", "m_s = { value = 900.0", "m_s", "below the total mass"),
-    (r'^I_zz *= \{ value = ([0-9.]+), unit = "kg m\^2"', r'I_zz = { value = \1, unit = "kg m2"', "I_zz", "unit must be"),
+    (r'^I_zz *= \{ value = ([0-9.]+), unit = "kg m\^2"', r'I_zz = { value = \1, unit = "kg m2"', "I_zz.unit", "must be 'kg m^2'"),
     (r"^mu_y *= \{ value = [0-9.]+", "mu_y = { value = -1.0", "mu_y", "friction"),
-    (r"^k_s *= \{ value = [0-9.]+", "k_s = { value = 100.0", "k_phi", "roll over"),
+    (r"^k_s *= \{ value = [0-9.]+", "k_s = { value = 1000.0", "k_phi", "roll over"),
     (r'^h_ra *= \{ value = [0-9.]+', 'h_cg = { value = 0.30', "h_s", None),   # h_cg + h_s: fine
     (r'^h_ra *= \{ value = [0-9.]+', 'h_cg = { value = 0.10', "h_s", "below the ground"),
     (r'^h_s .*$', 'h_cg = { value = 0.15, unit = "m", source = "x" }', "h_ra", "not below the sprung CoG"),
@@ -67,7 +68,7 @@ def test_bad_field_names_file_key_reason(tmp_path, pattern, replacement, key, re
     with pytest.raises(V.VehicleFileError) as err:
         V.load_vehicle(path)
     msg = str(err.value)
-    assert str(path) in msg and f"'{key}'" in msg and reason in msg, msg
+    assert str(path) in msg and f"field '{key}" in msg and reason in msg, msg
 
 
 def test_misspelling_suggests_the_field(tmp_path):
@@ -87,13 +88,18 @@ def test_missing_file_and_unknown_name(tmp_path):
         V.load_vehicle(bad)
 
 
-POSITIVE = [k for k, (_, check, _) in _NUMERIC_FIELDS.items() if check == "pos"]
+POSITIVE = [k for k in _NUMERIC_FIELDS if QUANTITIES[k].lo >= 0]
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(key=st.sampled_from(POSITIVE),
-       value=st.one_of(st.floats(max_value=0.0, allow_nan=False), st.just(math.inf), st.just(math.nan)))
-def test_any_non_positive_or_non_finite_positive_field_is_refused(ev, key, value):
+       value=st.one_of(st.floats(max_value=0.0, allow_nan=False), st.just(math.inf), st.just(math.nan),
+                       st.floats(min_value=1e9, allow_infinity=False)))
+def test_any_implausible_or_non_finite_field_is_refused_in_code_too(ev, key, value):
+    """Built in code (replace), not only from a file: 0, negatives, 1e9 and up (beyond every range),
+    inf and NaN are refused naming the field."""
+    if key in ("c_phi", "k_us_d", "h_ra") and value == 0.0:
+        return                                # zero damping, neutral steer, a roll axis at ground: valid
     with pytest.raises(V.VehicleFileError) as err:
         ev.replace(**{key: value})
     assert f"'{key}'" in str(err.value)
