@@ -133,7 +133,7 @@ def run(args) -> int:
     from .progress import Progress
     from .cli_values import output_dir
     sc = load_scenario(args.scenario)
-    out = output_dir(Path(args.out_dir) / sc.name, "--out-dir")
+    out = output_dir(output_dir(args.out_dir, "--out-dir") / sc.name, "--out-dir")
     bar = Progress(f"compare {sc.name}")
     table, trajs, agreement = compare_controllers(sc, tuple(args.controllers), args.steps, args.every,
                                                   progress=bar.update, plant=args.plant)

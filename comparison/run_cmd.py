@@ -20,7 +20,7 @@ def run(args) -> int:
     from .cli_values import check_noise, output_dir
     sc = load_scenario(args.scenario)
     noise = check_noise(args.noise, plant_states(sc.vehicle))
-    out = output_dir(Path(args.out_dir) / sc.name, "--out-dir")
+    out = output_dir(output_dir(args.out_dir, "--out-dir") / sc.name, "--out-dir")
     bar = Progress(f"run {sc.name}")
     df = run_closed_loop(sc, args.controller, steps=args.steps, noise=noise, seed=args.seed, progress=bar.update,
                          plant=args.plant)

@@ -100,18 +100,22 @@ def _key_type(path, key):
     if kind == "run":
         if name not in RUN_KEYS:
             raise SweepFileError(path, key, f"unknown run field{suggest(name, RUN_KEYS)}; known: {list(RUN_KEYS)}")
-        return RunTable.model_fields[name].annotation if name != "plant_tire" else str
+        return _field_type(RunTable, name)
     if kind == "controller":
         fields = ControllerTable.model_fields
         if name not in fields:
             raise SweepFileError(path, key, f"unknown MPC setting{suggest(name, fields)}; known: {sorted(fields)}")
-        ann = fields[name].annotation
-        meta = fields[name].metadata
-        ann = Annotated[(ann, *meta)] if meta else ann
-        return Union[ann, float] if name in ("Q", "R", "P") else ann     # a scalar weight broadcasts
+        ann = _field_type(ControllerTable, name)
+        return Union[ann, Annotated[float, Field(ge=0.0, le=1e12)]] if name in ("Q", "R", "P") else ann  # broadcasts
     if name not in QUANTITIES:
         raise SweepFileError(path, key, f"unknown numeric vehicle field{suggest(name, QUANTITIES)}")
     return FACTOR
+
+
+def _field_type(model, name):
+    """A schema field's type with its constraints (ranges live in the field's metadata)."""
+    f = model.model_fields[name]
+    return Annotated[(f.annotation, *f.metadata)] if f.metadata else f.annotation
 
 
 def _check_value(path, where, tp, value):

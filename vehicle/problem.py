@@ -450,16 +450,19 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
                          f"{ACTUATORS}), got {plant_x.shape} and {W0.shape}")
     # a sum is finite only if every term is (NaN and inf propagate); the elementwise test decides otherwise
     if not math.isfinite(plant_x.sum() + W0.sum()) and not (np.isfinite(plant_x).all() and np.isfinite(W0).all()):
-        raise ValueError(f"plant state or actuation is not finite: x={plant_x}, W0={W0}")
+        bad = [f"{n} = {v}" for n, v in zip(names, plant_x) if not math.isfinite(v)] + \
+              [f"W0 {n} = {v}" for n, v in zip(ACTUATORS, W0) if not math.isfinite(v)]
+        raise ValueError(f"plant state or actuation is not finite: {', '.join(bad)}")
+    _check_state(names, plant_x)
     _check_actuation(p, W0)
-    for what, v in (("bank", bank), ("y_ref", y_ref), ("psi_ref", psi_ref)):
+    for what, v, limit in (("bank", bank, 0.8), ("y_ref", y_ref, 1e7), ("psi_ref", psi_ref, 1e4)):
         if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v)):
             raise ValueError(f"{what} must be a finite number, got {v!r}")
-    if abs(bank) >= 0.8:
-        raise ValueError(f"bank must be within +-0.8 rad, got {bank!r}")
+        if abs(v) >= limit:
+            raise ValueError(f"{what} must be within +-{limit:g}, got {v!r}")
     kap = np.asarray(kappa, float)
-    if not (kap.ndim == 0 or kap.shape == (settings.N,)) or not np.isfinite(kap).all():
-        raise ValueError(f"kappa must be a finite curvature [1/m], scalar or ({settings.N},), got {kappa!r}")
+    if not (kap.ndim == 0 or kap.shape == (settings.N,)) or not np.isfinite(kap).all() or np.abs(kap).max() > 1.0:
+        raise ValueError(f"kappa must be a finite curvature within +-1 1/m, scalar or ({settings.N},), got {kappa!r}")
     u = check_speed(plant_x[names.index("u")])
     N = settings.N
     tire = tire or _default_tire(p)          # once here, not in every stage's operating point
@@ -541,6 +544,26 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         info={"linearization": mode, "speed": u, "tires": op0.tires,
               "time_invariant": time_invariant},
     )
+
+
+#: Largest magnitude of each plant state a controller accepts [SI]: beyond them the number is no
+#: car's state (a position of 1e30 m, a roll of 2 rad), whatever produced it.
+STATE_LIMITS = {"x": 1e7, "y": 1e7, "psi": 1e4, "u": 150.0, "v_y": 150.0, "r": 50.0, "phi": math.pi / 2,
+                "phi_dot": 50.0, "omega_fl": 1e4, "omega_fr": 1e4, "omega_rl": 1e4, "omega_rr": 1e4}
+
+
+@lru_cache(maxsize=16)
+def _state_limits(names: tuple) -> np.ndarray:
+    out = np.array([STATE_LIMITS[n] for n in names])
+    out.setflags(write=False)
+    return out
+
+
+def _check_state(names: tuple, x: np.ndarray) -> None:
+    lim = _state_limits(names)
+    if np.any(np.abs(x) > lim):
+        i = int(np.argmax(np.abs(x) > lim))
+        raise ValueError(f"plant state {names[i]} = {x[i]:.6g} is beyond any car's (|{names[i]}| <= {lim[i]:g})")
 
 
 def _check_actuation(p: VehicleParams, W0: np.ndarray) -> None:

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from .datafiles import read_toml, shipped
-from .params import VehicleParams, load_vehicle
+from .params import VehicleFileError, VehicleParams, load_vehicle
 from .problem import MPCSettings, SettingsError, decision_map, paper_settings
 from .schemas import ScenarioFile, validate
 PLANT_TIRES = ("dugoff", "dugoff_small_angle", "pacejka", "linear")
@@ -160,7 +160,12 @@ def parse_scenario(raw: dict, path) -> Scenario:
     if "/" in vehicle_ref or vehicle_ref.endswith(".toml"):
         vp = Path(vehicle_ref)
         vehicle_ref = str(vp if vp.is_absolute() else Path(path).parent / vp)
-    vehicle = load_vehicle(vehicle_ref)
+    try:
+        vehicle = load_vehicle(vehicle_ref)
+    except VehicleFileError as exc:
+        if exc.key is not None:         # the vehicle file itself holds a bad field: it is named
+            raise
+        raise ScenarioFileError(path, "vehicle", f"{exc.reason} ({exc.path})") from None
     if doc.vehicle_changes:
         try:
             vehicle = vehicle.replace(**{k: float(v) for k, v in doc.vehicle_changes.items()})

@@ -1,6 +1,8 @@
 """``latstab model show`` output against the Python API."""
 import json
 
+import pytest
+
 import numpy as np
 
 import vehicle as V
@@ -28,5 +30,6 @@ def test_model_show_bad_input_is_one_line(capsys, tmp_path):
     assert main(["model", "show", str(tmp_path / "none.toml"), "--speed", "10"]) == 2
     err = capsys.readouterr().err
     assert "none.toml" in err and "file not found" in err and "Traceback" not in err
-    assert main(["model", "show", "general_ev", "--speed", "0.2"]) == 2
-    assert "minimum" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["model", "show", "general_ev", "--speed", "0.2"])
+    assert exc.value.code == 2 and "--speed: must be a finite number in [1, 150]" in capsys.readouterr().err

@@ -192,7 +192,9 @@ def test_speed_is_a_plant_state_unless_held(tmp_path):
 def test_solve_passes_ipopt_options(capsys):
     assert main(["solve", "ev_torque_vectoring", "--step", "2", "--ipopt", "max_iter=1"]) == 1
     assert "iteration_limit" in capsys.readouterr().out
-    assert main(["solve", "ev_torque_vectoring", "--step", "2", "--ipopt", "tol"]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main(["solve", "ev_torque_vectoring", "--step", "2", "--ipopt", "tol"])
+    assert exc.value.code == 2 and "--ipopt" in capsys.readouterr().err
 
 
 def test_ev_asking_for_too_much_yaw_settles_on_the_rear_slip_bound():
