@@ -237,7 +237,9 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
     r_max = yaw_rate_bound(p, sc.speed)
     status, diverged = "completed", {}
     for k in range(steps):
-        state = {key: float(v) for key, v in plant_obj.measure(x_plant).items()}
+        measured = dict(plant_obj.measure(x_plant))
+        actuation = measured.pop("actuation", None)          # an actuated plant's actual positions
+        state = {key: float(v) for key, v in measured.items()}
         why = divergence(state)
         if why:
             status, diverged = "diverged", {"diverged_at_step": k, "diverged_at_t": k * sc.dt, "diverged_reason": why}
@@ -267,6 +269,8 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
         diag = plant_obj.report(x_plant, W, env)
         row = {"t": k * sc.dt, **state}
         row.update(dict(zip(ACTUATORS, W)))
+        if actuation is not None:          # what the actuators do (behind lag, rate limit, dead time)
+            row.update({f"applied_{a}": float(v) for a, v in zip(ACTUATORS, actuation)})
         for w in WHEELS:
             for q in ("alpha", "F_z", "F_y") + (("sigma",) if p.model == "general_ev" else ()):
                 row[f"{q}_{w}"] = float(diag.get(f"{q}_{w}", np.nan))

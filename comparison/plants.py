@@ -8,6 +8,8 @@ the plant interface (:mod:`vehicle.plant_interface`), ``vehicle`` being the plan
 """
 from __future__ import annotations
 
+import math
+
 import vehicle as V
 from vehicle.plant_interface import check_plant
 from vehicle.scenarios import parse_plant
@@ -25,11 +27,26 @@ def plant_spec(scenario, plant=None) -> dict:
 
 
 def make_plant(scenario, plant=None, plant_params=None):
-    """A plant object for a scenario (see the module card); ``plant_params``: the plant's vehicle."""
+    """A plant object for a scenario (see the module card) behind the scenario's actuators
+    (:class:`vehicle.actuators.ActuatedPlant` unless they are ideal); ``plant_params``: the plant's vehicle."""
     if plant is not None and not isinstance(plant, (str, dict)):
         check_plant(plant)
         return plant
+    from vehicle.actuators import ActuatedPlant, Actuators
+    act = scenario.actuators
     spec = plant_spec(scenario, plant)
+    if spec["kind"].startswith("commonroad-") and not act.ideal:
+        # CommonRoad steers through its own servo and rate limit: they take the scenario's values, and
+        # the wrapper adds the dead time alone
+        spec.setdefault("steer_time_constant", act.steer_time_constant or 1e-3)
+        if math.isfinite(act.steer_rate_max):
+            spec.setdefault("steering_rate_max", act.steer_rate_max)
+        act = Actuators(steer_dead_time=act.steer_dead_time)
+    inner = _make_inner(scenario, spec, plant_params)
+    return inner if act.ideal else ActuatedPlant(inner, act, scenario.dt)
+
+
+def _make_inner(scenario, spec, plant_params):
     kind = spec["kind"]
     pp = plant_params or scenario.vehicle
     if kind == "latstab":

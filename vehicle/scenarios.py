@@ -33,6 +33,8 @@ A scenario file in ``data/scenarios`` has top-level ``name``, ``description``,
   ``steer_time_constant`` [s], ``steering_rate_max`` [rad/s], ``speed_gain`` [1/s],
   ``settle_time`` [s]), or a user's plant as ``"module:attr"`` with an ``options``
   table passed to it as keyword arguments;
+* ``[actuators]``: ``steer_time_constant`` [s], ``steer_rate_max`` [rad/s], ``steer_dead_time``
+  [s], ``torque_time_constant`` [s] in front of the plant (:mod:`vehicle.actuators`; default ideal);
 * ``[vehicle_changes]``: numeric vehicle fields that differ in this scenario
   (controller and plant alike), e.g. ``alpha_max``.
 
@@ -45,6 +47,7 @@ import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+from .actuators import Actuators
 from .datafiles import read_toml, shipped
 from .params import VehicleFileError, VehicleParams, load_vehicle
 from .problem import MPCSettings, SettingsError, decision_map, paper_settings
@@ -110,6 +113,7 @@ class Scenario:
     state_error: float = 0.0
     plant_tire: str | None = None
     plant: dict = field(default_factory=lambda: {"kind": "latstab"})
+    actuators: Actuators = field(default_factory=Actuators)
     hold_speed: bool = True
     reference: dict = field(default_factory=dict)
     torque: tuple = (0.0, 0.0, 0.0, 0.0)
@@ -243,9 +247,13 @@ def parse_scenario(raw: dict, path) -> Scenario:
                                               or vehicle.model != "vhs"):
         raise ScenarioFileError(path, "plant.kind", f"{plant['kind']} has no road bank and no wheel torques: it needs "
                                                     "a VHS vehicle on a flat road (bank 0, not the oval)")
+    a = doc.actuators
+    actuators = Actuators(steer_time_constant=float(a.steer_time_constant), steer_dead_time=float(a.steer_dead_time),
+                          torque_time_constant=float(a.torque_time_constant),
+                          steer_rate_max=math.inf if a.steer_rate_max is None else float(a.steer_rate_max))
     return Scenario(name=str(raw["name"]), description=str(raw.get("description", "")), vehicle=vehicle,
                     settings=settings, reference=ref, torque=torque, omega=omega, start_trim=start_trim, path=str(path),
-                    plant=plant, **vals)
+                    plant=plant, actuators=actuators, **vals)
 
 
 #: CommonRoad plant kinds (vehicle.commonroad_plant.MODELS) and their options' checks.

@@ -291,6 +291,15 @@ class InitialTable(Strict):
     trim: bool = True
 
 
+class ActuatorsTable(Strict):
+    """``[actuators]``: steering servo and wheel-torque lag (:class:`vehicle.actuators.Actuators`)."""
+
+    steer_time_constant: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    steer_rate_max: Annotated[float, Field(gt=0.0, le=100.0)] = None
+    steer_dead_time: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    torque_time_constant: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+
+
 class ScenarioFile(Strict):
     """A scenario file (see :mod:`vehicle.scenarios`)."""
 
@@ -303,6 +312,7 @@ class ScenarioFile(Strict):
     reference: Reference
     initial: InitialTable = InitialTable()
     plant: Union[str, dict] = {}
+    actuators: ActuatorsTable = ActuatorsTable()
 
     @model_validator(mode="after")
     def _vehicle_changes(self):
