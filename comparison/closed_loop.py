@@ -263,8 +263,9 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                 seen[names.index(s)] += sd * rng.normal()
         if ref["bank"] != env.bank:      # the oval's bank changes along the track
             env = V.Environment(bank=ref["bank"], hold_speed=sc.hold_speed)
+        extra = {} if actuation is None else {"actuation": actuation}     # what the wheels do, when it is not W
         out = ctrl.step(seen, W, ref["x_ref"], bank=ref["bank"], kappa=ref["kappa"], y_ref=ref["y_ref"],
-                        psi_ref=ref["psi_ref"])
+                        psi_ref=ref["psi_ref"], **extra)
         W = np.asarray(out.command, float)
         diag = plant_obj.report(x_plant, W, env)
         row = {"t": k * sc.dt, **state}

@@ -96,7 +96,7 @@ class CFTOCController:
         t0 = time.perf_counter()
         prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, previous_plan=self._prev, **ref)
         sol = self.solver.solve(prob)
-        self._prev = (sol.x, sol.u, prob.W0) if sol.ok else None
+        self._prev = (sol.x, prob.increments(sol.u), prob.W0) if sol.ok else None
         return _reference_step(prob, sol, t0)
 
 
@@ -114,7 +114,8 @@ class NMPCController:
     def step(self, x, W0, x_ref, **ref) -> ControlStep:
         t0 = time.perf_counter()
         prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, **ref)
-        sol = self.solver.solve(prob, x, y_ref=ref.get("y_ref", 0.0), psi_ref=ref.get("psi_ref", 0.0))
+        sol = self.solver.solve(prob, x, y_ref=ref.get("y_ref", 0.0), psi_ref=ref.get("psi_ref", 0.0),
+                                x_start=prob.info.get("start_x"))
         return _reference_step(prob, sol, t0)
 
 
@@ -124,7 +125,7 @@ def _reference_step(prob, sol, t0) -> ControlStep:
     status, message = sol.status, sol.message
     if sol.ok and not ok:
         status, message = "error", f"Ipopt reported {sol.status} with a non-finite point; W0 held"
-    u0 = sol.u[0] if ok else np.zeros(prob.m)
+    u0 = prob.increments(sol.u[:1])[0] if ok else np.zeros(prob.m)
     return ControlStep(command=prob.W0 + prob.G @ u0, status=status, solve_time=sol.solve_time,
                        step_time=time.perf_counter() - t0, iterations=sol.iterations, problem=prob,
                        u_plan=sol.u, cost=sol.cost, message=message, flags=() if ok else ("failed",))

@@ -4,7 +4,8 @@ The realtime controller drives the nonlinear plant through a scenario
 (trajectory linearization by default, so every step's problem is LTV).  Each
 sampled step's :class:`vehicle.problem.MPCProblem` is solved again by the
 reference CFTOC, and the two plans are compared: the largest input difference
-scaled by each input's bound range, and the relative cost gap.  Tolerances:
+scaled by each input's bound range, and the cost gap (relative, and absolute below a cost of
+1: a plan on its reference costs about 0, Ipopt's about 1e-9).  Tolerances:
 1e-5 and 1e-6 (issue 4).  Tables go to stdout, plots to PNG files.
 
 Any other controller (``controller=``, CLI ``--controller``, a user's ``module:attr``
@@ -73,7 +74,9 @@ def compare_step(problem, u_rt: np.ndarray, cost_rt: float, reference, first_mov
         gap = np.nan
     else:
         du = np.abs(u_rt - sol.u) / span
-        gap = abs(cost_rt - sol.cost) / max(abs(sol.cost), 1e-12)
+        # relative, and absolute below a cost of 1: a plan at the reference costs ~0, and Ipopt's
+        # interior point stops some 1e-9 above it
+        gap = abs(cost_rt - sol.cost) / max(abs(sol.cost), 1.0)
     return {"du_scaled": float(du.max()), "du0_scaled": float(du[0].max()), "cost_gap": gap,
             "cost_realtime": cost_rt, "cost_reference": sol.cost, "reference_status": sol.status,
             "reference_message": sol.message, "reference_iterations": sol.iterations,

@@ -133,14 +133,16 @@ class RealtimeMPC:
         self._K = None
 
     def step(self, plant_x, W0, x_ref, *, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
-             psi_ref: float = 0.0) -> StepResult:
-        """One control step at the measured plant state; see :func:`vehicle.problem.build_problem`."""
+             psi_ref: float = 0.0, actuation=None) -> StepResult:
+        """One control step at the measured plant state; see :func:`vehicle.problem.build_problem`
+        (``actuation``: what the actuators do now, when a servo lags W0)."""
         t0 = time.perf_counter()
-        prev_plan = None if self._prev is None else (self._prev.plan_x, self._prev.plan_u, self._prev.problem.W0)
+        prev = self._prev
+        prev_plan = None if prev is None else (prev.plan_x, prev.problem.increments(prev.plan_u), prev.problem.W0)
         problem = build_problem(self.params, self.settings, plant_x, W0, x_ref, tire=self.tire, bank=bank,
                                 kappa=kappa, y_ref=y_ref, psi_ref=psi_ref, previous_plan=prev_plan,
                                 zoh=kernel.zoh if kernel.enabled and kernel.available() else None,
-                                stage=kernel.stage)
+                                stage=kernel.stage, actuation=actuation)
         t1 = time.perf_counter()
         if self._K is None or self.refresh_gain:
             self._K = stabilizing_gain(problem)
@@ -180,7 +182,7 @@ class RealtimeMPC:
         scale = np.maximum(np.maximum(np.abs(problem.h_lb), np.abs(problem.h_ub)), 1e-12)
         if slack.size and np.max(slack / scale) > SLACK_FLAG:
             flags.append("slack")
-        increment = problem.G @ u_plan[0]
+        increment = problem.G @ problem.increments(u_plan[:1])[0]
         result = StepResult(
             command=problem.W0 + increment, increment=increment, plan_u=u_plan, plan_x=X, status=sol.status,
             flags=tuple(flags), iterations=sol.iterations, solve_time=sol.solve_time, step_time=t3 - t0,
@@ -197,9 +199,14 @@ class RealtimeMPC:
         if self._prev is None:
             return np.zeros((problem.N, problem.m))
         prev = self._prev
-        # previous absolute commands W0_prev + G u_prev[j+1], as decisions about the new W0
-        absolute = prev.problem.W0 + prev.plan_u[1:] @ prev.problem.G.T
+        # previous absolute commands W0_prev + G U_prev[j+1], as increments about the new W0
+        absolute = prev.problem.W0 + prev.problem.increments(prev.plan_u)[1:] @ prev.problem.G.T
         absolute = np.vstack([absolute, absolute[-1:]])
         u = np.linalg.lstsq(problem.G, (absolute - problem.W0).T, rcond=None)[0].T
+        rate = problem.info.get("rate")
+        if rate:       # the increments within their bounds, then as rate decisions within theirs
+            rows = rate["rows"]
+            u[:, rows] = np.clip(u[:, rows], rate["increment_lb"], rate["increment_ub"])
+            u = problem.decisions_of(u)
         return np.clip(u, problem.u_lb, problem.u_ub)
 

@@ -153,6 +153,17 @@ class NMPC:
         M.rho2 = pyo.Param(range(c), **z)
         M.kappa = pyo.Param(range(N), **z)
         M.speed = pyo.Param(initialize=1.0, mutable=True)
+        # rate-aware form (MPCSettings.steer_rate_max): the steer increments' stage-to-stage change
+        # within +-rate dt, the first from the applied steer, weighed by R_rate
+        self._rate_rows = [l for l, d in enumerate(self.decisions) if d.startswith("steer")] \
+            if s.steer_rate_max else []
+        nr = len(self._rate_rows)
+        if nr:
+            M.applied = pyo.Param(range(nr), **z)
+            M.R_rate = pyo.Param(range(nr), **z)
+            M.rate_dt = pyo.Param(initialize=0.0, mutable=True)
+            M.rate_low = pyo.ConstraintList()
+            M.rate_high = pyo.ConstraintList()
         M.x = pyo.Var(range(N + 1), range(len(S)), initialize=0.0)
         M.u = pyo.Var(range(N), range(m), initialize=0.0)
         M.s = pyo.Var(range(N), range(c), initialize=0.0, bounds=(0.0, None))
@@ -186,6 +197,11 @@ class NMPC:
             mapped = self._cost_map(nxt)
             terms += [wq[i] * (mapped[i] - M.xr[k, i]) ** 2 for i in range(n_cost)]
             terms += [M.R[l] * M.u[k, l] ** 2 for l in range(m)]
+            for i, l in enumerate(self._rate_rows):
+                change = M.u[k, l] - (M.u[k - 1, l] if k else M.applied[i])
+                M.rate_low.add(change + M.rate_dt >= 0)
+                M.rate_high.add(change - M.rate_dt <= 0)
+                terms.append(M.R_rate[i] * change ** 2)
             terms += [M.rho[ci] * M.s[k, ci] + M.rho2[ci] * M.s[k, ci] ** 2 for ci in range(c)]
         M.cost = pyo.Objective(expr=pyo.quicksum(terms))
         self.model = M
@@ -203,19 +219,34 @@ class NMPC:
         """The problem's numbers in the order of the NMPC model's mutable Params."""
         if not (np.allclose(problem.Q, np.diag(np.diag(problem.Q))) and np.allclose(problem.P, np.diag(np.diag(problem.P)))):
             raise ValueError("the NMPC takes diagonal state weights Q and P")
-        ws = problem.states
+        nc = len(self._model_states)
+        ws = problem.states[:nc]
         if tuple(ws) != tuple(self._model_states):
             raise ValueError(f"problem states {ws} do not match the NMPC's cost states {self._model_states}")
-        parts = [x0, problem.W0, problem.x_ref, np.diag(problem.Q), np.diag(problem.P), np.diag(problem.R),
-                 problem.u_lb, problem.u_ub]
+        rate = problem.info.get("rate")
+        R, lo, hi = np.diag(problem.R).copy(), problem.u_lb.copy(), problem.u_ub.copy()
+        if bool(rate) != bool(self._rate_rows):
+            raise ValueError("the problem and the NMPC disagree on the rate-aware form (steer_rate_max)")
+        if rate:      # the NMPC's decisions are the increments: their own weights and bounds
+            rows = rate["rows"]
+            R[rows], lo[rows], hi[rows] = rate["R_increment"], rate["increment_lb"], rate["increment_ub"]
+        parts = [x0, problem.W0, problem.x_ref[:, :nc], np.diag(problem.Q)[:nc], np.diag(problem.P)[:nc], R, lo, hi]
         if self._nc:
-            rho2 = np.zeros(self._nc) if problem.rho_quadratic is None else problem.rho_quadratic
-            parts += [problem.h_lb, problem.h_ub, problem.rho, rho2]
+            c = self._nc
+            rho2 = np.zeros(c) if problem.rho_quadratic is None else problem.rho_quadratic[:c]
+            parts += [problem.h_lb[:c], problem.h_ub[:c], problem.rho[:c], rho2]
         parts += [problem.kappa, [speed]]
+        if rate:
+            parts += [rate["applied"], rate["R_rate"], [rate["rate_max"] * problem.dt]]
         return np.concatenate([np.asarray(a, float).ravel() for a in parts])
 
-    def solve(self, problem, plant_x: np.ndarray, y_ref: float = 0.0, psi_ref: float = 0.0) -> ReferenceSolution:
-        """Solve the nonlinear MPC from a plant state with ``problem``'s cost, references and bounds."""
+    def solve(self, problem, plant_x: np.ndarray, y_ref: float = 0.0, psi_ref: float = 0.0,
+              x_start: np.ndarray | None = None) -> ReferenceSolution:
+        """Solve the nonlinear MPC from a plant state with ``problem``'s cost, references and bounds
+        (``x_start``: the plant state to start from instead, e.g. predicted over a dead time).  With the
+        rate-aware form the returned ``u`` are the problem's decisions (rates), like the CFTOC's."""
+        if x_start is not None:
+            plant_x = x_start
         if abs(problem.bank - self._bank) > 1e-12:
             self._build(problem.bank)
         speed = problem.info["speed"]
@@ -232,6 +263,9 @@ class NMPC:
         u = np.array([[sol[id(M.u[k, l])] for l in range(m)] for k in range(N)])
         x = np.array([[sol[id(M.x[k, i])] for i in range(len(self.states))] for k in range(N + 1)])
         s = np.array([[sol[id(M.s[k, ci])] for ci in range(c)] for k in range(N)]).reshape(N, c)
+        rate = problem.info.get("rate")
+        if rate:
+            u = problem.decisions_of(u)
         return ReferenceSolution(u=u, x=x, slack=np.maximum(s, 0.0), cost=res.objective, status=res.status,
                                  message=res.message, iterations=res.iterations, solve_time=res.solve_time,
                                  states=self.states)

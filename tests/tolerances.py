@@ -24,4 +24,7 @@ TOL = {
     # two exact QP methods (dual active set, qpOASES at 1e-12): relative objective gap, and the
     # KKT residual relative to the gradient's scale; round-off of dense factorizations
     "exact_qp": 1e-9,
+    # the dead-time prediction's one RK4 step of 20 ms against 5 ms steps: h^4 error on states whose
+    # time constants are 20-100 ms (absolute, in m/s, rad/s, rad)
+    "dead_time_rk4": 1e-5,
 }

@@ -93,6 +93,19 @@ class MPCSettings:
         Exact-penalty weight rho per unit of violation, relative to each
         constraint's bound (so rho = 1e4 charges 1e4 for violating by the
         whole bound).
+    steer_rate_max : float or None
+        Road-wheel steering-rate limit [rad/s] the plan respects (None: none).  The steer
+        decisions become rates: each stage's steer increment is a model state (the previous
+        one plus this stage's change, within +-steer_rate_max dt), its first value the steer
+        actually applied (``actuation`` of :func:`build_problem`) less W0.  The cost is the
+        same problem's: R weighs the increments (now states), the absolute steer bound is a
+        state constraint (always feasible: holding the steer meets it).
+    steer_rate_weight : float
+        Weight on the steering rate [1/(rad/s)^2] per stage, with ``steer_rate_max``; at
+        least 1e-6 R is used, which keeps the QP strictly convex in its decisions.
+    dead_time : float
+        Known actuator dead time [s]: the state the plan starts from is predicted over it
+        with the actuation already on its way (the controller's own nonlinear plant model).
     slack_quadratic : float
         Adds slack_quadratic * slack_penalty * (s / bound)^2 per slack.  It
         changes nothing while the constraints can be met (the L1 part stays
@@ -117,6 +130,9 @@ class MPCSettings:
     constraint_margin: float = 0.0
     slack_penalty: float = 1e5
     slack_quadratic: float = 0.01
+    steer_rate_max: float | None = None
+    steer_rate_weight: float = 0.0
+    dead_time: float = 0.0
 
     def __post_init__(self):
         if not (isinstance(self.N, int) and 1 <= self.N <= 500):
@@ -150,6 +166,17 @@ class MPCSettings:
             raise SettingsError(f"constraint_margin must be a fraction in [0, 0.5), got {self.constraint_margin!r}")
         if not (self.slack_quadratic >= 0 and math.isfinite(self.slack_quadratic)):
             raise SettingsError(f"slack_quadratic must be >= 0, got {self.slack_quadratic!r}")
+        r = self.steer_rate_max
+        if r is not None and not (isinstance(r, (int, float)) and not isinstance(r, bool) and 0 < r <= 100):
+            raise SettingsError(f"steer_rate_max must be in (0, 100] rad/s (or absent), got {r!r}")
+        w = self.steer_rate_weight
+        if not (isinstance(w, (int, float)) and not isinstance(w, bool) and 0 <= w <= 1e12):
+            raise SettingsError(f"steer_rate_weight must be in [0, 1e12], got {w!r}")
+        if w and r is None:
+            raise SettingsError("steer_rate_weight needs steer_rate_max (the rate-aware formulation)")
+        d = self.dead_time
+        if not (isinstance(d, (int, float)) and not isinstance(d, bool) and 0 <= d <= 1.0):
+            raise SettingsError(f"dead_time must be in [0, 1] s, got {d!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -234,6 +261,28 @@ class MPCProblem:
         """Constraint violation (N, c) in physical units of predicted states X (N, n)."""
         h = X @ self.H.T
         return np.maximum(0.0, np.maximum(h - self.h_ub, self.h_lb - h))
+
+    def increments(self, u: np.ndarray) -> np.ndarray:
+        """The actuator increments about W0 (N, m) of decisions u (N, m): u itself, except that a
+        rate-limited steer decision is the stage's change (the increments are their running sum
+        from the applied steer, ``info["rate"]``)."""
+        rate = self.info.get("rate")
+        if not rate:
+            return u
+        out = np.array(u, float)
+        rows = rate["rows"]
+        out[:, rows] = rate["applied"] + np.cumsum(out[:, rows], axis=0)
+        return out
+
+    def decisions_of(self, increments: np.ndarray) -> np.ndarray:
+        """The decisions (N, m) that give these increments about W0 (the inverse of :meth:`increments`)."""
+        rate = self.info.get("rate")
+        if not rate:
+            return increments
+        out = np.array(increments, float)
+        rows = rate["rows"]
+        out[:, rows] = np.diff(np.vstack([rate["applied"], out[:, rows]]), axis=0)
+        return out
 
 
 def decision_map(settings: MPCSettings) -> tuple[tuple, np.ndarray]:
@@ -402,7 +451,7 @@ def numpy_stage(p: VehicleParams, settings: MPCSettings, plant_x, W0, tire, bank
 def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, W0: np.ndarray,
                   x_ref: np.ndarray, *, tire=None, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
                   psi_ref: float = 0.0, previous_plan: tuple | None = None, measured_x: np.ndarray | None = None,
-                  zoh=None, stage=None) -> MPCProblem:
+                  zoh=None, stage=None, actuation: np.ndarray | None = None) -> MPCProblem:
     """Build one step's MPC problem from the (measured) plant state.
 
     Parameters
@@ -437,6 +486,9 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     zoh : callable, optional
         Exact ZOH (A, dt) -> (Ad, Gam) replacing scipy's augmented expm (see
         :func:`vehicle.discretize.discretize`).
+    actuation : ndarray, optional
+        What the actuators do now (8, ACTUATORS order), when it differs from W0 (a servo lags
+        the command): the rate-aware plan's first steer rate is measured from it.
     stage : callable, optional
         (p, settings, plant_x, W0, tire, bank, x0) -> the first stage's (op, model,
         caps) as :func:`numpy_stage` returns them, or None to take the numpy path
@@ -466,6 +518,28 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     u = check_speed(plant_x[names.index("u")])
     N = settings.N
     tire = tire or _default_tire(p)          # once here, not in every stage's operating point
+    if actuation is not None:
+        actuation = np.asarray(actuation, float)
+        if actuation.shape != (8,) or not np.isfinite(actuation).all():
+            raise ValueError(f"actuation must be 8 finite values (order {ACTUATORS}), got {actuation!r}")
+    if settings.dead_time:
+        # the commands already sent act for the dead time: start the plan where they take the car
+        from .plant import Environment, Plant
+        held = W0 if actuation is None else actuation
+        # one RK4 step per 20 ms on the VHS car (its lateral poles are near -50 1/s); the EV's wheel
+        # spin needs 2 ms
+        step_max = 2e-3 if p.model == "general_ev" else 0.02
+        plant_x = Plant(p, tire, Environment(bank=bank), max_step=step_max).step(plant_x, held, settings.dead_time)
+        # the reference line at the predicted station: it turns by kappa ds over the ds driven
+        ds = float(plant_x[names.index("u")]) * settings.dead_time
+        k0 = float(kap.flat[0])
+        y_ref, psi_ref = y_ref + ds * math.sin(psi_ref + 0.5 * k0 * ds), psi_ref + k0 * ds
+        if actuation is not None and settings.steer_rate_max:
+            # meanwhile the servo turns toward W0, at most at its rate
+            step = np.clip(W0 - actuation, -settings.steer_rate_max * settings.dead_time,
+                           settings.steer_rate_max * settings.dead_time)
+            actuation = actuation + np.where(np.arange(8) % 2 == 1, step, W0 - actuation)
+        u = check_speed(plant_x[names.index("u")])
     struct = model_structure(p, u, settings.variant, settings.path_model)
     states = struct.states
     n = len(states)
@@ -480,6 +554,9 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     op0, d0, caps = linearize(plant_x, W0, x0 if st["slip_caps"] else None)
     stages = [d0] * N
     mode = settings.linearization
+    if previous_plan is not None and np.shape(previous_plan[0])[1] != len(states):
+        # a rate-aware plan carries its steer increments as states: the vehicle's come first
+        previous_plan = (np.asarray(previous_plan[0])[:, :len(states)],) + tuple(previous_plan[1:])
     if mode == "trajectory" and previous_plan is not None and _needed_slack(st, previous_plan[0]):
         # a plan that had to violate a state constraint predicts states the constraints exist to
         # keep the car out of (on the EV: wheel speeds beyond the slip band, where the tire's slip
@@ -536,14 +613,92 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         i = int(np.argmax(lo > hi))
         raise SettingsError(f"input bounds of {decisions[i]} are empty: [{lo[i]:.6g}, {hi[i]:.6g}] about W0")
     kappa = np.full(N, float(kappa)) if np.ndim(kappa) == 0 else np.broadcast_to(np.asarray(kappa, float), (N,)).copy()
-    return build_frozen(
-        MPCProblem, states=states, decisions=decisions, constraint_names=st["names"], N=N, dt=settings.dt,
-        A=A, B=B, Ed=Ed, Dd=Dd, Cphi=Cphi, Ckap=Ckap, x0=x0, x_ref=x_ref, Q=Q, R=R, P=P,
-        u_lb=lo, u_ub=hi, H=st["H"], h_lb=st["h_lb"], h_ub=st["h_ub"], rho=st["rho"], G=G, W0=W0,
-        bank=float(bank), kappa=kappa, rho_quadratic=st["rho_quadratic"],
-        info={"linearization": mode, "speed": u, "tires": op0.tires,
-              "time_invariant": time_invariant},
-    )
+    parts = dict(states=states, decisions=decisions, constraint_names=st["names"], N=N, dt=settings.dt,
+                 A=A, B=B, Ed=Ed, Dd=Dd, Cphi=Cphi, Ckap=Ckap, x0=x0, x_ref=x_ref, Q=Q, R=R, P=P,
+                 u_lb=lo, u_ub=hi, H=st["H"], h_lb=st["h_lb"], h_ub=st["h_ub"], rho=st["rho"], G=G, W0=W0,
+                 bank=float(bank), kappa=kappa, rho_quadratic=st["rho_quadratic"],
+                 info={"linearization": mode, "speed": u, "tires": op0.tires, "time_invariant": time_invariant,
+                       "start_x": plant_x})
+    if settings.steer_rate_max:
+        _rate_form(parts, settings, st, W0 if actuation is None else actuation, time_invariant)
+    return build_frozen(MPCProblem, **parts)
+
+
+def _rate_form(parts: dict, settings: MPCSettings, st: dict, actuation: np.ndarray, time_invariant: bool) -> None:
+    """The rate-aware form of a step's problem, in place (see ``MPCSettings.steer_rate_max``).
+
+    For the steer decisions (rows r): state s = the previous stage's increment, s_0 = the applied
+    steer less W0; decision d = the stage's change, |d| <= rate dt; the vehicle sees s + d.
+    x+ = A x + B_r (s + d) + B_o u_o,  s+ = s + d:  A' = [[A, B_r], [0, I]],  B' = [[B_r, B_o], [I, 0]]
+    (columns in the decisions' order).  R on the increments becomes a state weight on s (stages
+    1..N, as R weighed u_0..u_{N-1}); the absolute bounds become state constraints on s.
+    """
+    decisions, G = parts["decisions"], parts["G"]
+    rows = np.array([i for i, d in enumerate(decisions) if d.startswith("steer")], dtype=int)
+    if not rows.size:
+        raise SettingsError(f"steer_rate_max needs a steer decision; the decisions are {decisions}")
+    N, n, m, r = parts["N"], len(parts["states"]), len(decisions), rows.size
+    dt = parts["dt"]
+    A, B = parts["A"], parts["B"]
+
+    def augment(Aj, Bj):
+        A2 = np.zeros((n + r, n + r))
+        A2[:n, :n] = Aj
+        A2[:n, n:] = Bj[:, rows]
+        A2[n:, n:] = np.eye(r)
+        B2 = np.zeros((n + r, m))
+        B2[:n] = Bj
+        B2[n:, rows] = np.eye(r)
+        return A2, B2
+
+    pad = lambda X: np.concatenate([X, np.zeros(X.shape[:-1] + (r,))], axis=-1)     # noqa: E731
+    if time_invariant:
+        A2, B2 = augment(A[0], B[0])
+        parts["A"], parts["B"] = _repeat(A2, N), _repeat(B2, N)
+        Ed = np.zeros((n + r, 8))
+        Ed[:n] = parts["Ed"][0]
+        parts["Ed"] = _repeat(Ed, N)
+        for k in ("Dd", "Cphi", "Ckap"):
+            parts[k] = _repeat(pad(parts[k][0]), N)
+    else:
+        pairs = [augment(A[j], B[j]) for j in range(N)]
+        parts["A"], parts["B"] = np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs])
+        Ed = np.zeros((N, n + r, 8))
+        Ed[:, :n] = parts["Ed"]
+        parts["Ed"] = Ed
+        for k in ("Dd", "Cphi", "Ckap"):
+            parts[k] = pad(parts[k])
+    W_dec = parts["W0"][st["w_index"]]
+    applied = actuation[st["w_index"]][rows] - W_dec[rows]
+    parts["x0"] = np.concatenate([parts["x0"], applied])
+    parts["x_ref"] = pad(parts["x_ref"])
+    R = parts["R"]
+    R_inc = np.diag(R)[rows]
+    R2 = R.copy()
+    R2[rows, rows] = np.maximum(settings.steer_rate_weight / dt**2, 1e-6 * R_inc)
+    Q2, P2 = np.zeros((n + r, n + r)), np.zeros((n + r, n + r))
+    Q2[:n, :n], Q2[n:, n:] = parts["Q"], np.diag(R_inc)
+    lo, hi = parts["u_lb"].copy(), parts["u_ub"].copy()
+    bound_lo, bound_hi = lo[rows], hi[rows]
+    lo[rows], hi[rows] = -settings.steer_rate_max * dt, settings.steer_rate_max * dt
+    if isinstance(settings.P, str) and settings.P == "dare":
+        P2 = solve_discrete_are(parts["A"][0], parts["B"][0], Q2, R2)
+    else:
+        P2[:n, :n], P2[n:, n:] = parts["P"], np.diag(R_inc)
+    H2 = np.zeros((len(parts["h_lb"]) + r, n + r))
+    H2[:len(parts["h_lb"]), :n] = parts["H"]
+    H2[len(parts["h_lb"]):, n:] = np.eye(r)
+    h_lb, h_ub = np.concatenate([parts["h_lb"], bound_lo]), np.concatenate([parts["h_ub"], bound_hi])
+    scale = np.maximum(np.maximum(np.abs(bound_lo), np.abs(bound_hi)), 1e-9)
+    rho = np.concatenate([parts["rho"], settings.slack_penalty / scale])
+    rq = parts["rho_quadratic"]
+    if rq is not None:
+        rq = np.concatenate([rq, settings.slack_quadratic * settings.slack_penalty / scale**2])
+    parts.update(states=parts["states"] + tuple(f"increment_{decisions[i]}" for i in rows),
+                 constraint_names=parts["constraint_names"] + tuple(f"bound_{decisions[i]}" for i in rows),
+                 Q=Q2, R=R2, P=P2, u_lb=lo, u_ub=hi, H=H2, h_lb=h_lb, h_ub=h_ub, rho=rho, rho_quadratic=rq)
+    parts["info"]["rate"] = {"rows": rows, "applied": applied, "increment_lb": bound_lo, "increment_ub": bound_hi,
+                             "R_increment": R_inc, "R_rate": np.diag(R2)[rows], "rate_max": settings.steer_rate_max}
 
 
 #: Largest magnitude of each plant state a controller accepts [SI]: beyond them the number is no

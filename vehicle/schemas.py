@@ -229,6 +229,9 @@ class ControllerTable(Strict):
     constraint_margin: Annotated[float, Field(ge=0.0, lt=0.5)] = None
     slack_penalty: Annotated[float, Field(gt=0.0, le=1e12)] = None
     slack_quadratic: Annotated[float, Field(ge=0.0, le=1e6)] = None
+    steer_rate_max: Annotated[float, Field(gt=0.0, le=100.0)] = None
+    steer_rate_weight: Annotated[float, Field(ge=0.0, le=1e12)] = None
+    dead_time: Annotated[float, Field(ge=0.0, le=1.0)] = None
 
     def given(self) -> dict:
         """The settings the file gives (tuples for lists)."""

@@ -1,0 +1,105 @@
+"""The rate-aware MPC: the same problem for the realtime QP, the CFTOC and the NMPC; its rate and
+bound rows bind where built to; dead time predicted over; the road car at its actuators' limits."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+import vehicle as V
+from realtime import RealtimeMPC
+from vehicle.problem import build_problem
+from vehicle.scenarios import load_scenario
+
+from tests.tolerances import TOL
+
+RATE = 0.4
+
+
+@pytest.fixture(scope="module")
+def road():
+    sc = load_scenario("bmw_double_lane_change_06g_rate_unaware")
+    p = sc.vehicle
+    s = dataclasses.replace(sc.settings, steer_rate_max=RATE)
+    return p, s, V.Plant(p, V.make_tire(p))
+
+
+def test_increments_and_decisions_are_inverse(road):
+    p, s, plant = road
+    W = np.zeros(8)
+    W[1] = W[3] = 0.01
+    act = W.copy()
+    act[1] = act[3] = 0.004
+    prob = build_problem(p, s, plant.state_vector(u=35.0, y=0.5), W, np.zeros(6), actuation=act)
+    rate = prob.info["rate"]
+    assert prob.states[-1] == "increment_steer_front" and prob.x0[-1] == pytest.approx(-0.006)
+    assert prob.u_ub[rate["rows"]] == pytest.approx(RATE * s.dt)
+    u = np.random.default_rng(1).normal(size=(s.N, prob.m)) * 0.01
+    inc = prob.increments(u)
+    assert inc[0, 0] == pytest.approx(-0.006 + u[0, 0]) and np.allclose(prob.decisions_of(inc), u)
+    # the augmented model moves the increment state as the running sum (an independent simulation)
+    X = prob.simulate(u)
+    assert np.allclose(X[1:, -1], inc[:, 0], atol=1e-15)
+
+
+@pytest.mark.ipopt
+def test_rate_aware_qp_matches_cftoc_and_its_rows_bind(road):
+    """A 0.5 m offset asks for more steer rate than 0.4 rad/s: the first rates sit on the bound, both
+    solvers agree, and the applied increments never change faster than the rate."""
+    from reference.cftoc import CFTOC
+    p, s, plant = road
+    x = plant.state_vector(u=35.0, y=0.5)
+    mpc = RealtimeMPC(p, s, tol=1e-9)
+    out = mpc.step(x, np.zeros(8), np.zeros(6))
+    sol = CFTOC().solve(out.problem)
+    span = out.problem.u_ub - out.problem.u_lb
+    assert sol.status == "optimal" and np.abs(out.plan_u - sol.u).max() / span.max() < 1e-8
+    rates = np.diff(np.concatenate([[0.0], out.problem.increments(out.plan_u)[:, 0]])) / s.dt
+    assert np.abs(rates).max() <= RATE * (1 + 1e-9) and np.isclose(abs(rates[0]), RATE, rtol=1e-6)
+    # without the rate limit the first move is far beyond it
+    free = RealtimeMPC(p, dataclasses.replace(s, steer_rate_max=None)).step(x, np.zeros(8), np.zeros(6))
+    assert abs(free.increment[1]) / s.dt > 2 * RATE
+
+
+@pytest.mark.ipopt
+def test_nmpc_keeps_the_rate_from_the_applied_steer(road):
+    from reference.nmpc import NMPC
+    p, s, plant = road
+    x = plant.state_vector(u=35.0, y=0.5)
+    W = np.zeros(8)
+    W[1] = W[3] = 0.01
+    act = np.zeros(8)           # the servo has not moved yet: the first rate counts from 0, not from W0
+    prob = build_problem(p, s, x, W, np.zeros(6), actuation=act)
+    sol = NMPC(p, s, speed=35.0).solve(prob, x)
+    assert sol.status == "optimal"
+    inc = prob.increments(sol.u)[:, 0] + W[1]          # absolute steer per stage
+    change = np.diff(np.concatenate([[0.0], inc]))
+    assert np.abs(change).max() <= RATE * s.dt * (1 + 1e-6)
+    assert np.isclose(abs(change[0]), RATE * s.dt, rtol=1e-4)       # it binds, from the applied steer
+
+
+def test_dead_time_starts_the_plan_where_the_held_command_leads(road):
+    p, s, plant = road
+    x = plant.state_vector(u=35.0, y=0.2, v_y=0.1, r=0.05)
+    W = np.zeros(8)
+    W[1] = W[3] = 0.01
+    sd = dataclasses.replace(s, dead_time=0.02, steer_rate_max=None)
+    prob = build_problem(p, sd, x, W, np.zeros(6))
+    ahead = V.Plant(p, V.make_tire(p)).step(x, W, 0.02)    # an independent fine-step prediction
+    assert np.allclose(prob.info["start_x"], ahead, atol=TOL["dead_time_rk4"])
+    none = build_problem(p, dataclasses.replace(sd, dead_time=0.0), x, W, np.zeros(6))
+    assert not np.allclose(prob.x0, none.x0)
+
+
+def test_road_car_at_its_actuator_limits():
+    """Behind a 0.4 rad/s rate limit, 20 ms dead time and 50 ms lag: the rate-aware MPC holds the
+    0.6 g double lane change within 1 m of the line; the unaware one loses it by several metres."""
+    from comparison.closed_loop import run_closed_loop
+    from comparison.metrics import trajectory_metrics
+    out = {}
+    for name in ("bmw_double_lane_change_06g", "bmw_double_lane_change_06g_rate_unaware"):
+        sc = load_scenario(name)
+        df = run_closed_loop(sc, "realtime")
+        out[name] = (df.attrs["status"], trajectory_metrics(df, sc))
+    status, m = out["bmw_double_lane_change_06g"]
+    assert status == "completed" and m["max_abs_e_y"] < 1.0 and m["not_optimal"] == 0
+    assert out["bmw_double_lane_change_06g_rate_unaware"][1]["max_abs_e_y"] > 3.0
