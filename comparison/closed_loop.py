@@ -166,6 +166,13 @@ def _start_trim(scenario):
         return None
 
 
+def _disturbance_columns(d) -> dict:
+    """The offset-free estimate as columns (lateral [m/s^2] and yaw [rad/s^2] acceleration)."""
+    if d is None:
+        return {}
+    return {"disturbance_lateral": float(d[0]), "disturbance_yaw": float(d[1])}
+
+
 def start_condition(scenario) -> Start:
     """How the scenario starts (:class:`vehicle.plant_interface.Start`): its speed, initial torques and
     EV wheel speeds, and for the VHS car the trim of its line's start (side-slip, crab angle, roll, steer)."""
@@ -283,6 +290,7 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                     "margin_RI": p.RI_max - abs(ri), "solve_time": out.solve_time, "step_time": out.step_time,
                     "iterations": out.iterations, "status": out.status, "flags": ",".join(out.flags),
                     "phase": getattr(out, "phase", ""),
+                    **_disturbance_columns(getattr(out, "disturbance", None)),
                     "cost": out.cost})
         rows.append(row)
         try:

@@ -62,6 +62,8 @@ class ControlStep:
     #: how the realtime QP was solved (``unconstrained``, ``dual``, ``active-set``, ``hard``, ``soft``,
     #: ``rescue``, ``fallback``; see realtime.backends.OSQPBackend); empty for the reference controllers
     phase: str = ""
+    #: offset-free estimate (lateral [m/s^2], yaw [rad/s^2] acceleration), or None
+    disturbance: np.ndarray = None
 
 
 class RealtimeController:
@@ -77,7 +79,8 @@ class RealtimeController:
         r = self.mpc.step(x, W0, x_ref, **ref)
         return ControlStep(command=r.command, status=r.status, solve_time=r.solve_time, step_time=r.step_time,
                            iterations=r.iterations, problem=r.problem, u_plan=r.plan_u, cost=r.cost, flags=r.flags,
-                           phase=r.solution.phase if r.solution is not None else "fallback")
+                           phase=r.solution.phase if r.solution is not None else "fallback",
+                           disturbance=r.disturbance)
 
 
 class CFTOCController:
@@ -91,13 +94,23 @@ class CFTOCController:
         self.tire = make_tire(params)
         self.solver = CFTOC(options)
         self._prev = None
+        from vehicle.disturbance import DisturbanceEstimator
+        self.estimator = DisturbanceEstimator() if settings.offset_free else None
 
     def step(self, x, W0, x_ref, **ref) -> ControlStep:
         t0 = time.perf_counter()
         prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, previous_plan=self._prev, **ref)
+        if self.estimator is not None:
+            from vehicle.disturbance import with_disturbance
+            prob = with_disturbance(prob, self.estimator.update(prob))
         sol = self.solver.solve(prob)
         self._prev = (sol.x, prob.increments(sol.u), prob.W0) if sol.ok else None
-        return _reference_step(prob, sol, t0)
+        out = _reference_step(prob, sol, t0, self.params)
+        if self.estimator is not None:
+            held = prob.decisions_of(np.zeros((1, prob.m)))[0]        # what holding W0 is, as decisions
+            self.estimator.applied(prob, sol.u[0] if "failed" not in out.flags else held)
+            out.disturbance = self.estimator.estimate
+        return out
 
 
 class NMPCController:
@@ -107,6 +120,9 @@ class NMPCController:
 
     def __init__(self, params, settings, bank=0.0, options=None, speed=None):
         from reference.nmpc import NMPC
+        if settings.offset_free:
+            raise ValueError("offset_free is not available for the NMPC (its model is the plant's own); "
+                             "use realtime or cftoc")
         self.params, self.settings = params, settings
         self.tire = make_tire(params)
         self.solver = NMPC(params, settings, bank=bank, options=options, speed=speed)
@@ -116,17 +132,18 @@ class NMPCController:
         prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, **ref)
         sol = self.solver.solve(prob, x, y_ref=ref.get("y_ref", 0.0), psi_ref=ref.get("psi_ref", 0.0),
                                 x_start=prob.info.get("start_x"))
-        return _reference_step(prob, sol, t0)
+        return _reference_step(prob, sol, t0, self.params)
 
 
-def _reference_step(prob, sol, t0) -> ControlStep:
+def _reference_step(prob, sol, t0, params) -> ControlStep:
     """A reference solve as a ControlStep: a failed or non-finite answer holds W0 and says so."""
     ok = sol.ok and sol.u is not None and np.isfinite(sol.u).all()
     status, message = sol.status, sol.message
     if sol.ok and not ok:
         status, message = "error", f"Ipopt reported {sol.status} with a non-finite point; W0 held"
+    from vehicle.problem import clip_command
     u0 = prob.increments(sol.u[:1])[0] if ok else np.zeros(prob.m)
-    return ControlStep(command=prob.W0 + prob.G @ u0, status=status, solve_time=sol.solve_time,
+    return ControlStep(command=clip_command(params, prob.W0 + prob.G @ u0), status=status, solve_time=sol.solve_time,
                        step_time=time.perf_counter() - t0, iterations=sol.iterations, problem=prob,
                        u_plan=sol.u, cost=sol.cost, message=message, flags=() if ok else ("failed",))
 

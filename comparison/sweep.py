@@ -324,6 +324,8 @@ def apply_params(params: dict, sc=None):
             if len(getattr(s, k)) != want:
                 raise ValueError(f"controller.{k}: {len(getattr(s, k))} weights, the model needs {want}")
     sc = sc.replace(**run_changes)
+    if "C_alpha" in plant_scale and sc.vehicle.C_alpha_f is not None:      # per-axle files scale both axles
+        plant_scale.update(C_alpha_f=plant_scale["C_alpha"], C_alpha_r=plant_scale["C_alpha"])
     plant = sc.vehicle.replace(**{k: getattr(sc.vehicle, k) * f for k, f in plant_scale.items()}) \
         if plant_scale else None
     if params.get("plant") not in (None, "latstab") or sc.plant.get("kind") != "latstab":

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vehicle.problem import MPCProblem, MPCSettings, build_problem
+from vehicle.disturbance import DisturbanceEstimator, with_disturbance
+from vehicle.problem import MPCProblem, MPCSettings, build_problem, clip_command
 from vehicle.tires import make_tire
 
 from . import kernel
@@ -85,6 +86,8 @@ class StepResult:
     cost: float
     problem: MPCProblem = field(repr=False)
     solution: QPSolution = field(repr=False, default=None)
+    #: the offset-free estimate (lateral [m/s^2], yaw [rad/s^2] acceleration) the plan used, or None
+    disturbance: np.ndarray = None
     #: why the step is not what the solver returned (a non-finite answer, replaced by the fallback)
     message: str = ""
 
@@ -128,9 +131,10 @@ class RealtimeMPC:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the previous plan (warm start and trajectory linearization)."""
+        """Forget the previous plan (warm start and trajectory linearization) and the disturbance estimate."""
         self._prev = None
         self._K = None
+        self.estimator = DisturbanceEstimator() if self.settings.offset_free else None
 
     def step(self, plant_x, W0, x_ref, *, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
              psi_ref: float = 0.0, actuation=None) -> StepResult:
@@ -143,6 +147,8 @@ class RealtimeMPC:
                                 kappa=kappa, y_ref=y_ref, psi_ref=psi_ref, previous_plan=prev_plan,
                                 zoh=kernel.zoh if kernel.enabled and kernel.available() else None,
                                 stage=kernel.stage, actuation=actuation)
+        if self.estimator is not None:
+            problem = with_disturbance(problem, self.estimator.update(problem))
         t1 = time.perf_counter()
         if self._K is None or self.refresh_gain:
             self._K = stabilizing_gain(problem)
@@ -183,13 +189,17 @@ class RealtimeMPC:
         if slack.size and np.max(slack / scale) > SLACK_FLAG:
             flags.append("slack")
         increment = problem.G @ problem.increments(u_plan[:1])[0]
+        if self.estimator is not None:
+            self.estimator.applied(problem, u_plan[0])
+        command = clip_command(self.params, problem.W0 + increment)
+        increment = command - problem.W0
         result = StepResult(
-            command=problem.W0 + increment, increment=increment, plan_u=u_plan, plan_x=X, status=sol.status,
+            command=command, increment=increment, plan_u=u_plan, plan_x=X, status=sol.status,
             flags=tuple(flags), iterations=sol.iterations, solve_time=sol.solve_time, step_time=t3 - t0,
             timings={"build": t1 - t0, "condense": t2 - t1, "solve": t3 - t2}, slack=slack,
             max_slack={name: float(slack[:, i].max(initial=0.0)) for i, name in enumerate(problem.constraint_names)},
             cost=problem.cost(u_plan, X), problem=problem, solution=sol if "fallback" not in flags else None,
-            message=message,
+            message=message, disturbance=None if self.estimator is None else self.estimator.estimate,
         )
         self._prev = result
         return result

@@ -165,6 +165,8 @@ def _tire_code(tire):
     """(kind, [C_alpha, C_sigma, mu, C, E]) for the tire laws the kernel knows, else None."""
     from vehicle.tires import DugoffTire, LinearTire, PacejkaTire
     t = type(tire)
+    if isinstance(tire.C_alpha, tuple) or getattr(tire, "F_z0", None) is not None:
+        return None           # per-axle or load-scaled stiffness: the numpy path (one law per call in C)
     if t is DugoffTire and tire.form in ("tan", "small_angle"):
         return (0 if tire.form == "tan" else 1), [tire.C_alpha, tire.C_sigma, tire.mu, 0.0, 0.0]
     if t is PacejkaTire:

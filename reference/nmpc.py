@@ -79,6 +79,8 @@ class NMPC:
                 substeps = max(2, int(np.ceil(settings.dt * pole / 2.0)))
         if int(substeps) < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
+        if "front_slip" in settings.constraints:
+            raise ValueError("the front_slip constraint is not available for the NMPC; use realtime or cftoc")
         self.p, self.settings = params, settings
         self.tire = tire or make_tire(params)
         self.substeps, self.options, self.warm_start = int(substeps), options, warm_start

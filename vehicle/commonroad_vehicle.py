@@ -14,10 +14,11 @@ computed here and written with the formula that gave it:
 * roll stiffness: per axle the suspension springs K_s T^2/2 less the auxiliary
   torsion K_ts (CommonRoad's K_ts enters the roll moment with a minus sign), in series
   with the tire springs K_zt T^2/2; damping K_sd T^2/2 per axle;
-* cornering and slip stiffness per tire from the magic formula's K_y = |p_ky1| F_z and
-  K_x = p_kx1 F_z at each axle's static load per tire, latstab's single value the mean
-  of the two axles (the per-axle values are in the source text); friction p_dy1, p_dx1;
-  the Pacejka shape and curvature factors p_cy1, p_ey1.
+* cornering stiffness per axle from the magic formula's K_y = |p_ky1| F_z at each axle's static
+  load per tire (``C_alpha_f``, ``C_alpha_r``; ``C_alpha`` their mean), slip stiffness
+  K_x = p_kx1 F_z likewise (their mean); friction p_dy1, p_dx1; the Pacejka shape and curvature
+  factors p_cy1, p_ey1, with ``tire_model = "pacejka_load"``: B from each wheel's static load, so
+  that stiffness and peak follow the load as CommonRoad's do.
 
 ``latstab commonroad-vehicle NAME --out FILE`` writes the file; the shipped
 ``data/vehicles/commonroad_bmw_320i.toml`` is its output for ``bmw_320i``.
@@ -69,7 +70,9 @@ def commonroad_entries(vehicle: str = "bmw_320i") -> dict:
         "c_phi": (c_phi, "N m s/rad", "derived: K_sdf T_f^2/2 + K_sdr T_r^2/2 (the tires' damping left out)"),
         "R_w": (p.R_w, "m", f"{ref}: R_w"),
         "I_w": (p.I_y_w, "kg m^2", f"{ref}: I_y_w"),
-        "C_alpha": ((Cy_f + Cy_r) / 2, "N/rad", f"derived: |p_ky1| F_z at the static load per tire, front {Cy_f:.0f}, rear {Cy_r:.0f} N/rad; their mean"),
+        "C_alpha": ((Cy_f + Cy_r) / 2, "N/rad", "derived: the mean of C_alpha_f and C_alpha_r (what a one-stiffness model would take)"),
+        "C_alpha_f": (Cy_f, "N/rad", "derived: |p_ky1| F_z at the front axle's static load per tire"),
+        "C_alpha_r": (Cy_r, "N/rad", "derived: |p_ky1| F_z at the rear axle's static load per tire"),
         "C_sigma": ((Cx_f + Cx_r) / 2, "N", f"derived: p_kx1 F_z at the static load per tire, front {Cx_f:.0f}, rear {Cx_r:.0f} N; their mean"),
         "mu_x": (t.p_dx1, "-", f"{ref} tire: p_dx1"),
         "mu_y": (t.p_dy1, "-", f"{ref} tire: p_dy1"),
@@ -90,7 +93,9 @@ def commonroad_vehicle_toml(vehicle: str = "bmw_320i") -> str:
     """The text of a latstab vehicle file (VHS model, Pacejka tires) for a CommonRoad parameter set."""
     lines = [f'name = "commonroad_{vehicle}"', 'model = "vhs"',
              f'description = "CommonRoad {vehicle} (commonroad-vehicle-models) as a latstab VHS car; written by '
-             f'latstab commonroad-vehicle {vehicle}"', "", 'tire_model = "pacejka"', ""]
+             f'latstab commonroad-vehicle {vehicle}"', "",
+             '# the magic formula with B from each wheel\'s static load: stiffness |p_ky1| F_z, peak p_dy1 F_z, as CommonRoad\'s',
+             'tire_model = "pacejka_load"', ""]
     for key, (value, unit, source) in commonroad_entries(vehicle).items():
         about = ', about = "cg"' if key == "I_xx" else ""
         src = source.replace('"', "'")

@@ -36,7 +36,7 @@ from .schemas import QUANTITIES, suggest, validate
 GRAVITY = 9.81  # m/s^2, the value the paper's authors used
 
 MODEL_KINDS = ("general_ev", "vhs")
-TIRE_MODELS = ("dugoff", "pacejka", "linear")
+TIRE_MODELS = ("dugoff", "pacejka", "pacejka_load", "linear")
 DUGOFF_FORMS = ("tan", "small_angle")
 
 
@@ -75,6 +75,7 @@ _NUMERIC_FIELDS: dict[str, tuple[str, str, str]] = {
     "RI_max": ("-", "unit", "rollover-index bound"),
     "lambda_max": ("-", "unit_open", "largest allowed wheel slip ratio"),
     "alpha_max": ("rad", "angle", "rear slip-angle bound"),
+    "alpha_front_max": ("rad", "angle", "front slip-angle bound (the front_slip constraint; default alpha_max)"),
     "k_us_d": ("s^2/m", "nonneg", "desired understeer gradient"),
 }
 _INERTIA = ("I_xx", "kg m^2")
@@ -123,6 +124,9 @@ class VehicleParams:
         Wheel radius [m] and spin inertia [kg m^2].
     C_alpha, C_sigma : float
         Per-tire cornering [N/rad] and slip [N] stiffness.
+    C_alpha_f, C_alpha_r : float or None
+        Per-tire cornering stiffness of the front and rear axle [N/rad] where they differ (a file
+        gives both or neither; without them C_alpha is both axles').
     mu_x, mu_y : float
         Friction coefficients [-].
     tire_model, dugoff_form : str
@@ -164,6 +168,8 @@ class VehicleParams:
     C_sigma: float
     mu_x: float
     mu_y: float
+    C_alpha_f: float | None = None
+    C_alpha_r: float | None = None
     tire_model: str = "dugoff"
     dugoff_form: str = "tan"
     pacejka_C: float = 1.3
@@ -174,12 +180,15 @@ class VehicleParams:
     RI_max: float
     lambda_max: float
     alpha_max: float
+    alpha_front_max: float = None
     k_us_d: float
     sources: dict = field(default_factory=dict, compare=False, repr=False)
     path: str = field(default="", compare=False)
 
     def __post_init__(self):
         where = self.path or f"<vehicle {self.name}>"
+        if self.alpha_front_max is None:        # the front slip bound defaults to the rear one
+            object.__setattr__(self, "alpha_front_max", self.alpha_max)
         if self.model not in MODEL_KINDS:
             raise VehicleFileError(where, "model", f"must be one of {MODEL_KINDS}, got {self.model!r}")
         if self.tire_model not in TIRE_MODELS:
@@ -188,6 +197,11 @@ class VehicleParams:
             raise VehicleFileError(where, "dugoff_form", f"must be one of {DUGOFF_FORMS}, got {self.dugoff_form!r}")
         for name, (unit, check, _) in _NUMERIC_FIELDS.items():
             _check_value(where, name, getattr(self, name), check)
+        for name in ("C_alpha_f", "C_alpha_r"):
+            if getattr(self, name) is not None:
+                _check_value(where, name, getattr(self, name))
+        if (self.C_alpha_f is None) != (self.C_alpha_r is None):
+            raise VehicleFileError(where, "C_alpha_f", "give both C_alpha_f and C_alpha_r, or neither")
         for name in ("I_xx_roll", "k_phi", "h_s"):
             _check_value(where, name, getattr(self, name), "pos")
         _check_value(where, "h_ra", self.h_ra, "nonneg")
@@ -205,6 +219,13 @@ class VehicleParams:
                 f"{self.m_s * GRAVITY * self.h_s:.1f} N m/rad: the body would roll over statically")
 
     # --- derived quantities -------------------------------------------------
+    @property
+    def cornering_stiffness(self):
+        """Per-tire cornering stiffness [N/rad]: C_alpha, or per wheel (fl, fr, rl, rr) when the axles differ."""
+        if self.C_alpha_f is None:
+            return self.C_alpha
+        return (self.C_alpha_f, self.C_alpha_f, self.C_alpha_r, self.C_alpha_r)
+
     @property
     def wheelbase(self) -> float:
         """l = l_f + l_r [m]."""
@@ -310,13 +331,13 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
             raise VehicleFileError(path, key, f"must be a string, got {value!r}")
         values[key] = value
 
-    known = set(_NUMERIC_FIELDS) | {_INERTIA[0]} | set(_ROLL_FORMS) | set(_HEIGHTS)
+    known = set(_NUMERIC_FIELDS) | {_INERTIA[0]} | set(_ROLL_FORMS) | set(_HEIGHTS) | {"C_alpha_f", "C_alpha_r"}
     unknown = set(raw) - known
     if unknown:
         key = sorted(unknown)[0]
         raise VehicleFileError(path, key, f"unknown field{suggest(key, sorted(known | {'tire_model', 'dugoff_form'}))}")
 
-    optional = {"pacejka_C", "pacejka_E"} | (set(_NEEDED_BY_EV_ONLY) if values["model"] != "general_ev" else set())
+    optional = {"pacejka_C", "pacejka_E", "alpha_front_max"} | (set(_NEEDED_BY_EV_ONLY) if values["model"] != "general_ev" else set())
     for key, (unit, _check, _desc) in _NUMERIC_FIELDS.items():
         if key not in raw:
             if key in optional:
@@ -328,6 +349,11 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
         sources["I_w"] = "unused placeholder: the VHS model has no wheel-spin states"
 
     _heights(path, raw, values, sources)
+    axles = [k for k in ("C_alpha_f", "C_alpha_r") if k in raw]
+    if len(axles) == 1:
+        raise VehicleFileError(path, axles[0], "give both C_alpha_f and C_alpha_r (per axle), or neither")
+    for key in axles:
+        values[key], sources[key] = _quantity(path, raw, key, "N/rad")
 
     if _INERTIA[0] not in raw:
         raise VehicleFileError(path, "I_xx", "required field is missing (roll inertia, in kg m^2)")

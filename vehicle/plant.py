@@ -79,8 +79,8 @@ def corner_forces(state: dict, inputs: dict, p: VehicleParams, tire, env: Enviro
     loads = normal_loads(p, state["phi"], state["phi_dot"], env.bank)
     a, s = longitudinal_offsets(p), lateral_offsets(p)
     out = {"F_X": 0.0, "F_Y": 0.0, "M_Z": 0.0}
-    for w in WHEELS:
-        f_x, f_y = tire.forces(alpha[w], sigma[w], loads[w], ops)
+    for i, w in enumerate(WHEELS):
+        f_x, f_y = tire.wheel(i).forces(alpha[w], sigma[w], loads[w], ops)
         c, sn = ops.cos(steer[w]), ops.sin(steer[w])
         Fx = c * f_x - sn * f_y
         Fy = sn * f_x + c * f_y

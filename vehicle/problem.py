@@ -37,7 +37,7 @@ from .plant import plant_states
 from .records import build_frozen
 
 LINEARIZATIONS = ("paper", "trajectory")
-CONSTRAINTS = ("rear_slip", "yaw_rate", "rollover", "wheel_speed")
+CONSTRAINTS = ("rear_slip", "yaw_rate", "rollover", "wheel_speed", "front_slip")
 
 
 class SettingsError(ValueError):
@@ -106,6 +106,9 @@ class MPCSettings:
     dead_time : float
         Known actuator dead time [s]: the state the plan starts from is predicted over it
         with the actuation already on its way (the controller's own nonlinear plant model).
+    offset_free : bool
+        Estimate a constant lateral and yaw disturbance on the model by a Kalman filter and
+        predict with it (:mod:`vehicle.disturbance`): no steady offset on a mismatched plant.
     slack_quadratic : float
         Adds slack_quadratic * slack_penalty * (s / bound)^2 per slack.  It
         changes nothing while the constraints can be met (the L1 part stays
@@ -133,6 +136,7 @@ class MPCSettings:
     steer_rate_max: float | None = None
     steer_rate_weight: float = 0.0
     dead_time: float = 0.0
+    offset_free: bool = False
 
     def __post_init__(self):
         if not (isinstance(self.N, int) and 1 <= self.N <= 500):
@@ -174,6 +178,11 @@ class MPCSettings:
             raise SettingsError(f"steer_rate_weight must be in [0, 1e12], got {w!r}")
         if w and r is None:
             raise SettingsError("steer_rate_weight needs steer_rate_max (the rate-aware formulation)")
+        if "front_slip" in self.constraints and r is None:
+            raise SettingsError("the front_slip constraint needs steer_rate_max: the front slip angle depends on the "
+                                "steer, which only the rate-aware form carries as a model state")
+        if not isinstance(self.offset_free, bool):
+            raise SettingsError(f"offset_free must be true or false, got {self.offset_free!r}")
         d = self.dead_time
         if not (isinstance(d, (int, float)) and not isinstance(d, bool) and 0 <= d <= 1.0):
             raise SettingsError(f"dead_time must be in [0, 1] s, got {d!r}")
@@ -620,11 +629,12 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
                  info={"linearization": mode, "speed": u, "tires": op0.tires, "time_invariant": time_invariant,
                        "start_x": plant_x})
     if settings.steer_rate_max:
-        _rate_form(parts, settings, st, W0 if actuation is None else actuation, time_invariant)
+        _rate_form(parts, settings, st, W0 if actuation is None else actuation, time_invariant, p)
     return build_frozen(MPCProblem, **parts)
 
 
-def _rate_form(parts: dict, settings: MPCSettings, st: dict, actuation: np.ndarray, time_invariant: bool) -> None:
+def _rate_form(parts: dict, settings: MPCSettings, st: dict, actuation: np.ndarray, time_invariant: bool,
+               p: VehicleParams) -> None:
     """The rate-aware form of a step's problem, in place (see ``MPCSettings.steer_rate_max``).
 
     For the steer decisions (rows r): state s = the previous stage's increment, s_0 = the applied
@@ -685,19 +695,41 @@ def _rate_form(parts: dict, settings: MPCSettings, st: dict, actuation: np.ndarr
         P2 = solve_discrete_are(parts["A"][0], parts["B"][0], Q2, R2)
     else:
         P2[:n, :n], P2[n:, n:] = parts["P"], np.diag(R_inc)
-    H2 = np.zeros((len(parts["h_lb"]) + r, n + r))
-    H2[:len(parts["h_lb"]), :n] = parts["H"]
-    H2[len(parts["h_lb"]):, n:] = np.eye(r)
+    c0 = len(parts["h_lb"])
+    H2 = np.zeros((c0 + r, n + r))
+    H2[:c0, :n] = parts["H"]
+    H2[c0:, n:] = np.eye(r)
     h_lb, h_ub = np.concatenate([parts["h_lb"], bound_lo]), np.concatenate([parts["h_ub"], bound_hi])
+    names = tuple(f"bound_{decisions[i]}" for i in rows)
+    if "front_slip" in settings.constraints:
+        # alpha_f = delta - (v_y + l_f r)/u on each front steer: W0's steer plus its increment state
+        states, u = parts["states"], parts["info"]["speed"]
+        extra, lo_f, hi_f, fnames = [], [], [], []
+        for j, i in enumerate(rows):
+            if decisions[i] not in ("steer_front", "steer_fl", "steer_fr"):
+                continue
+            row = np.zeros(n + r)
+            row[states.index("v_y")], row[states.index("r")], row[n + j] = -1.0 / u, -p.l_f / u, 1.0
+            extra.append(row)
+            delta0 = W_dec[i]
+            lo_f.append(-p.alpha_front_max - delta0)
+            hi_f.append(p.alpha_front_max - delta0)
+            fnames.append(f"front_slip_{decisions[i].removeprefix('steer_')}")
+        H2 = np.vstack([H2] + extra)
+        h_lb, h_ub = np.concatenate([h_lb, lo_f]), np.concatenate([h_ub, hi_f])
+        bound_lo, bound_hi = np.concatenate([bound_lo, np.full(len(lo_f), -p.alpha_front_max)]), \
+            np.concatenate([bound_hi, np.full(len(hi_f), p.alpha_front_max)])
+        names += tuple(fnames)
     scale = np.maximum(np.maximum(np.abs(bound_lo), np.abs(bound_hi)), 1e-9)
     rho = np.concatenate([parts["rho"], settings.slack_penalty / scale])
     rq = parts["rho_quadratic"]
     if rq is not None:
         rq = np.concatenate([rq, settings.slack_quadratic * settings.slack_penalty / scale**2])
     parts.update(states=parts["states"] + tuple(f"increment_{decisions[i]}" for i in rows),
-                 constraint_names=parts["constraint_names"] + tuple(f"bound_{decisions[i]}" for i in rows),
+                 constraint_names=parts["constraint_names"] + names,
                  Q=Q2, R=R2, P=P2, u_lb=lo, u_ub=hi, H=H2, h_lb=h_lb, h_ub=h_ub, rho=rho, rho_quadratic=rq)
-    parts["info"]["rate"] = {"rows": rows, "applied": applied, "increment_lb": bound_lo, "increment_ub": bound_hi,
+    parts["info"]["vehicle_states"] = n
+    parts["info"]["rate"] = {"rows": rows, "applied": applied, "increment_lb": bound_lo[:r], "increment_ub": bound_hi[:r],
                              "R_increment": R_inc, "R_rate": np.diag(R2)[rows], "rate_max": settings.steer_rate_max}
 
 
@@ -719,6 +751,15 @@ def _check_state(names: tuple, x: np.ndarray) -> None:
     if np.any(np.abs(x) > lim):
         i = int(np.argmax(np.abs(x) > lim))
         raise ValueError(f"plant state {names[i]} = {x[i]:.6g} is beyond any car's (|{names[i]}| <= {lim[i]:g})")
+
+
+def clip_command(p: VehicleParams, W: np.ndarray) -> np.ndarray:
+    """A command within the actuators' limits (steer +-delta_max, torque Q_min..Q_max): a solver's
+    answer meets its bounds to its tolerance only, and no actuator goes past its own."""
+    out = np.array(W, float)
+    out[1::2] = np.clip(out[1::2], -p.delta_max, p.delta_max)
+    out[0::2] = np.clip(out[0::2], p.Q_min, p.Q_max)
+    return out
 
 
 def _check_actuation(p: VehicleParams, W0: np.ndarray) -> None:
@@ -755,9 +796,10 @@ def slip_limit_torques(p: VehicleParams, tire, alpha, F_z) -> tuple[np.ndarray, 
     """
     lam = p.lambda_max
     alpha, F_z = np.asarray(alpha, float), np.asarray(F_z, float)
-    k = alpha.size
-    sigma = np.concatenate([np.full(k, lam / (1 - lam)), np.full(k, -lam)])
-    fx, _ = tire.forces(np.tile(alpha.ravel(), 2), sigma, np.tile(F_z.ravel(), 2))   # one call, both sides
+    a4, f4 = alpha.reshape(-1, 4), F_z.reshape(-1, 4)          # rows of the four wheels (per-wheel tire laws)
+    k = a4.shape[0]
+    sigma = np.concatenate([np.full((k, 4), lam / (1 - lam)), np.full((k, 4), -lam)])
+    fx, _ = tire.forces(np.vstack([a4, a4]), sigma, np.vstack([f4, f4]))    # one call, both sides
     fx = p.R_w * np.abs(fx)
     return fx[:k].reshape(alpha.shape), fx[k:].reshape(alpha.shape)
 
@@ -787,7 +829,7 @@ def paper_settings(p: VehicleParams, **changes) -> MPCSettings:
     """
     if p.model == "general_ev":
         base = dict(N=10, dt=0.1, Q=(1.0, 1e5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0), R=(1.0,) * 4, P="Q",
-                    actuators="torque_vectoring", constraints=CONSTRAINTS)
+                    actuators="torque_vectoring", constraints=("rear_slip", "yaw_rate", "rollover", "wheel_speed"))
     else:
         path = changes.get("path_model", False)
         base = dict(N=50, dt=0.05, Q=(30.0, 30.0, 10.0, 10.0, 20.0, 5.0) if path else (30.0, 10.0, 10.0, 20.0, 5.0),

@@ -77,6 +77,8 @@ QUANTITIES: dict[str, Quantity] = {
     "R_w": Q("m", 0.05, 2.0, "effective wheel radius"),
     "I_w": Q("kg m^2", 0.01, 100.0, "wheel spin inertia"),
     "C_alpha": Q("N/rad", 100.0, 1e7, "tire cornering stiffness (per tire)"),
+    "C_alpha_f": Q("N/rad", 100.0, 1e7, "front tires' cornering stiffness (per tire)"),
+    "C_alpha_r": Q("N/rad", 100.0, 1e7, "rear tires' cornering stiffness (per tire)"),
     "C_sigma": Q("N", 100.0, 1e8, "tire longitudinal slip stiffness (per tire)"),
     "mu_x": Q("-", 0.0, 3.0, "longitudinal friction coefficient", lo_open=True),
     "mu_y": Q("-", 0.0, 3.0, "lateral friction coefficient", lo_open=True),
@@ -88,6 +90,7 @@ QUANTITIES: dict[str, Quantity] = {
     "RI_max": Q("-", 0.0, 1.0, "rollover-index bound", lo_open=True),
     "lambda_max": Q("-", 0.0, 1.0, "largest allowed wheel slip ratio", lo_open=True, hi_open=True),
     "alpha_max": Q("rad", 0.0, math.pi / 2, "rear slip-angle bound", lo_open=True, hi_open=True),
+    "alpha_front_max": Q("rad", 0.0, math.pi / 2, "front slip-angle bound", lo_open=True, hi_open=True),
     "k_us_d": Q("s^2/m", 0.0, 1.0, "desired understeer gradient"),
 }
 del Q
@@ -232,6 +235,7 @@ class ControllerTable(Strict):
     steer_rate_max: Annotated[float, Field(gt=0.0, le=100.0)] = None
     steer_rate_weight: Annotated[float, Field(ge=0.0, le=1e12)] = None
     dead_time: Annotated[float, Field(ge=0.0, le=1.0)] = None
+    offset_free: bool = None
 
     def given(self) -> dict:
         """The settings the file gives (tuples for lists)."""

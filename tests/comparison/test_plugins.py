@@ -124,7 +124,7 @@ def test_plant_tire_follows_the_vehicle_file():
     """A vehicle file that says Pacejka gets a Pacejka plant (it was Dugoff whatever the file said)."""
     from vehicle.tires import PacejkaTire
     sc = load_scenario("bmw_overtake")
-    assert sc.vehicle.tire_model == "pacejka"
+    assert sc.vehicle.tire_model == "pacejka_load"
     assert isinstance(make_plant(sc, "latstab").tire, PacejkaTire)
 
 

@@ -119,7 +119,7 @@ def test_shipped_file_is_the_bridge_output():
     """Regenerate on purpose: latstab commonroad-vehicle bmw_320i --out data/vehicles/commonroad_bmw_320i.toml"""
     assert (DATA / "commonroad_bmw_320i.toml").read_text() == commonroad_vehicle_toml("bmw_320i")
     p = V.load_vehicle("commonroad_bmw_320i")
-    assert p.h_ra == 0.0 and p.tire_model == "pacejka"
+    assert p.h_ra == 0.0 and p.tire_model == "pacejka_load"
     # the whole car's CoG height from the parts, against CommonRoad's own HCG (its data disagree by 8 mm)
     assert p.h_cg == pytest.approx(commonroad_parameters("bmw_320i").h_cg, abs=0.01)
     raw = tomllib.loads((DATA / "commonroad_bmw_320i.toml").read_text())

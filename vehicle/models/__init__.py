@@ -64,7 +64,7 @@ def straight_operating_point(p: VehicleParams, speed: float, torque=(0.0, 0.0, 0
     for i, wh in enumerate(WHEELS):
         sigma = 0.0
         for _ in range(50):
-            lin = tire.linearize(0.0, sigma, loads[wh])
+            lin = tire.wheel(i).linearize(0.0, sigma, loads[wh])
             resid = p.R_w * float(lin.F_x) - w[2 * i]
             sigma -= resid / (p.R_w * float(lin.c_sigma))
             if abs(resid) < 1e-9:
