@@ -92,14 +92,17 @@ def test_dead_time_starts_the_plan_where_the_held_command_leads(road):
 
 def test_road_car_at_its_actuator_limits():
     """Behind a 0.4 rad/s rate limit, 20 ms dead time and 50 ms lag: the rate-aware MPC holds the
-    0.6 g double lane change within 1 m of the line; the unaware one loses it by several metres."""
+    0.6 g double lane change within 1 m of the line (the unaware one loses it by several metres) and
+    the 0.6 g curve within 0.1 m."""
     from comparison.closed_loop import run_closed_loop
     from comparison.metrics import trajectory_metrics
     out = {}
-    for name in ("bmw_double_lane_change_06g", "bmw_double_lane_change_06g_rate_unaware"):
+    for name in ("bmw_double_lane_change_06g", "bmw_double_lane_change_06g_rate_unaware", "bmw_curve_06g"):
         sc = load_scenario(name)
         df = run_closed_loop(sc, "realtime")
         out[name] = (df.attrs["status"], trajectory_metrics(df, sc))
     status, m = out["bmw_double_lane_change_06g"]
     assert status == "completed" and m["max_abs_e_y"] < 1.0 and m["not_optimal"] == 0
     assert out["bmw_double_lane_change_06g_rate_unaware"][1]["max_abs_e_y"] > 3.0
+    status, m = out["bmw_curve_06g"]            # 15 s at 0.6 g behind the same actuators
+    assert status == "completed" and m["max_abs_e_y"] < 0.1 and m["not_optimal"] == 0
