@@ -27,4 +27,10 @@ TOL = {
     # the dead-time prediction's one RK4 step of 20 ms against 5 ms steps: h^4 error on states whose
     # time constants are 20-100 ms (absolute, in m/s, rad/s, rad)
     "dead_time_rk4": 1e-5,
+    # realtime QP against the CFTOC on one problem: input difference over the input range, and the
+    # relative cost gap (absolute below a cost of 1); the QP is solved to 1e-8, Ipopt to 1e-8
+    "crosscheck_du": 1e-5,
+    "crosscheck_cost": 1e-6,
+    # a constraint that binds: the plan's value on its bound, to the solvers' tolerance
+    "binding": 1e-6,
 }

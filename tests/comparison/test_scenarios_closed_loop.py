@@ -101,14 +101,15 @@ def test_state_error_scales_the_model_states_not_the_position():
     assert states["r"] == pytest.approx(0.95 * true.r, rel=1e-12)
 
 
-@pytest.mark.parametrize("name", ["dallara_overtake_nominal", "dallara_overtake_state_error5",
-                                  "dallara_overtake_bank23"])
-def test_dallara_overtakes_meet_the_checkpoints(name):
+@pytest.mark.parametrize("name, within", [("dallara_overtake_nominal", 0.005), ("dallara_overtake_state_error5", 0.035),
+                                          ("dallara_overtake_bank23", 0.09)])
+def test_dallara_overtakes_meet_the_checkpoints(name, within):
     from comparison.metrics import trajectory_metrics
     sc = load_scenario(name)
     m = trajectory_metrics(run_closed_loop(sc, "realtime"), sc)
-    # within 0.1 m of each checkpoint's y when passing its x (the second one at the 140th step's end)
-    assert abs(m["checkpoint_error_1"]) < 0.1 and abs(m["checkpoint_error_2"]) < 0.1
+    # each checkpoint's y when passing its x (the second one at the 140th step's end), within 1.3 times
+    # what is achieved (0.002/0.003, 0.026/0.021, 0.002/0.073 m): a worse controller fails here
+    assert abs(m["checkpoint_error_1"]) < within and abs(m["checkpoint_error_2"]) < within
     if sc.bank == 0:
         assert m["max_abs_alpha"] <= 0.1 + 1e-12             # every tire, on the nonlinear plant
     assert m["violations_rear_slip"] == 0 and m["not_optimal"] == 0

@@ -74,10 +74,16 @@ def test_killed_worker_loses_no_row(tmp_path):
     import psutil
     out = tmp_path / "res"
     proc = _start_sweep(out, workers=2, rows=3)
+    # the Dask worker processes (they retitle themselves "dask worker [address]"; spawn_main before
+    # that), not multiprocessing's resource tracker
     workers = [c for c in psutil.Process(proc.pid).children(recursive=True)
-               if "spawn" in " ".join(c.cmdline()) or "multiprocessing" in " ".join(c.cmdline())]
-    assert workers, "no worker process found"
-    workers[0].kill()
+               if ("dask worker" in " ".join(c.cmdline()) or "spawn_main" in " ".join(c.cmdline()))
+               and "resource_tracker" not in " ".join(c.cmdline())]
+    assert len(workers) == 2, [c.cmdline() for c in workers]
+    victim = workers[0]
+    victim.kill()
+    victim.wait(timeout=30)
+    assert not victim.is_running()
     assert proc.wait(timeout=300) == 0, proc.stdout.read()
     rows = read_results(out)
     assert len(rows) == 24 and rows.run_id.is_unique and (rows.status == "ok").all()
@@ -136,6 +142,9 @@ def test_sweep_on_a_running_cluster_by_address(tmp_path):
                       host="127.0.0.1") as cluster:
         counts = run_sweep(load_sweep(sweep), tmp_path / "o", scheduler=cluster.scheduler_address)
         assert counts["ran"] == 2 and counts["errors"] == 0
-        # the user's cluster is left running
-        assert cluster.scheduler_address.startswith("tcp://127.0.0.1")
+        # the user's cluster is left running: it still takes work after the sweep
+        from dask.distributed import Client
+        with Client(cluster.scheduler_address) as client:
+            assert client.submit(lambda v: v + 1, 41).result(timeout=30) == 42
+            assert len(client.scheduler_info()["workers"]) == 1
     assert len(read_results(tmp_path / "o")) == 2

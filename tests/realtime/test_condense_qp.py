@@ -147,12 +147,14 @@ def test_compiled_zoh_equals_the_augmented_matrix_exponential(name):
     from realtime import kernel
     if not kernel.available():
         pytest.skip(f"no compiled kernel: {kernel.status}")
-    _, prob = _problem(name)
-    lm = prob.info.get("model")
+    p, prob = _problem(name)
+    # the continuous model the problem's first stage came from (its A is what the ZOH takes)
+    from vehicle.models import linear_model, operating_point
+    plant = V.Plant(p, V.make_tire(p))
+    x = plant.state_vector(u=22.2 if name == "general_ev" else 50.0)
+    lm = linear_model(p, operating_point(p, x, np.zeros(8)))
     rng = np.random.default_rng(5)
-    cases = [prob.A[0], rng.normal(size=(7, 7)) * 30.0, np.diag([-500.0, -0.1, 0.0, 2.0])]
-    if lm is not None:
-        cases.append(lm.A)
+    cases = [prob.A[0], rng.normal(size=(7, 7)) * 30.0, np.diag([-500.0, -0.1, 0.0, 2.0]), lm.A]
     for A in cases:
         n = A.shape[0]
         for dt in (0.05, 0.1):

@@ -193,7 +193,7 @@ def test_time_budget_covers_both_attempts_and_falls_back():
     mpc = RealtimeMPC(p, s, time_limit=1e-6)                     # no QP solves in a microsecond
     first = mpc.step(x, np.zeros(8), np.zeros(6))
     assert first.status == "time_limit" and "fallback" in first.flags
-    assert first.solve_time < 0.05                               # neither attempt ran on
+    assert first.iterations == 0 and first.solution is None      # neither attempt ran on
 
 
 def test_near_tolerance_check_accepts_an_optimum_and_refuses_a_perturbed_point():

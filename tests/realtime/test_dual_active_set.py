@@ -42,7 +42,7 @@ def _random_qp(seed: int, N=4, m=2, c=2, curvature=True) -> CondensedQP:
                        np.zeros(N * 3), np.zeros(nu))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(st.integers(0, 2**31 - 1))
 def test_dual_solves_random_condensed_qps_as_qpoases_does(seed):
     qp = _random_qp(seed)

@@ -4,12 +4,35 @@ import pyomo.environ as pyo
 import pytest
 
 import vehicle as V
-from comparison.crosscheck import COST_TOL, DU_TOL, crosscheck
+from comparison.crosscheck import crosscheck
 from reference.cftoc import CFTOC
 from reference.nmpc import NMPC
 from vehicle.problem import build_problem, paper_settings
 
+from tests.tolerances import TOL
+
 pytestmark = pytest.mark.ipopt
+DU_TOL, COST_TOL = TOL["crosscheck_du"], TOL["crosscheck_cost"]   # independent of comparison.crosscheck's own
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_rear_slip_constraint_binds_in_the_cftoc_and_the_nmpc(side):
+    """A 3 m offset with a 0.02 rad rear-slip bound: the plan rides the bound on the side it turns to
+    (a car 3 m left of the line turns right first: negative rear slip); the
+    NMPC's nonlinear rear slip atan((-v_y + l_r r)/u) and the CFTOC's linear row both reach it."""
+    p = V.load_vehicle("dallara_av21").replace(alpha_max=0.02)
+    s = paper_settings(p, path_model=True, constraints=("rear_slip",), Q=(100.0, 30.0, 10.0, 10.0, 20.0, 5.0),
+                       R=(1.0,), slack_penalty=1e9)
+    x = V.Plant(p, V.make_tire(p)).state_vector(u=50.0, y=3.0 * side)
+    prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+    cf = CFTOC().solve(prob)
+    h = cf.x[1:] @ prob.H[0]
+    assert cf.ok and (-side * h).max() == pytest.approx(0.02, abs=TOL["binding"]) and np.abs(h).max() <= 0.02 + TOL["binding"]
+    nm = NMPC(p, s, substeps=2).solve(prob, x)
+    assert nm.status == "optimal"
+    i_v, i_r = nm.states.index("v_y"), nm.states.index("r")
+    slip = np.arctan((-nm.x[1:, i_v] + p.l_r * nm.x[1:, i_r]) / 50.0)
+    assert (-side * slip).max() == pytest.approx(0.02, abs=TOL["binding"]) and np.abs(slip).max() <= 0.02 + TOL["binding"]
 
 
 def test_cftoc_agrees_with_realtime_qp_on_ltv_problems_of_both_paper_scenarios():

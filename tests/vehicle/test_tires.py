@@ -73,9 +73,16 @@ def test_dugoff_special_cases(tire):
     a_star = np.arctan(tire.mu * FZ / (2 * tire.C_alpha)) if tire.form == "tan" else tire.mu * FZ / (2 * tire.C_alpha)
     lo, hi = tire.linearize(a_star * (1 + 1e-9), 0.0, FZ), tire.linearize(a_star * (1 - 1e-9), 0.0, FZ)
     assert lo.c_alpha == pytest.approx(hi.c_alpha, rel=1e-6)
-    # deep saturation: the force tends to mu F_z and the stiffness to 0
-    sat = tire.linearize(1.2 if tire.form == "tan" else 3.0, 0.0, FZ)
-    assert abs(sat.F_y) == pytest.approx(tire.mu * FZ, rel=0.15)
+    # deep saturation (lambda << 1): f = lambda (2 - lambda) with b = S, so F_y = mu F_z (1 - lambda/2)
+    # -> mu F_z, and c~ = C_alpha J lambda^2 -> 0 (closed forms at the point)
+    a_deep = 1.2 if tire.form == "tan" else 3.0
+    sat = tire.linearize(a_deep, 0.0, FZ)
+    lam = _lam(tire, a_deep, 0.0)
+    J = 1 / np.cos(a_deep) ** 2 if tire.form == "tan" else 1.0
+    assert lam < 0.2
+    assert sat.F_y == pytest.approx(tire.mu * FZ * (1 - lam / 2), rel=1e-6)
+    assert sat.c_alpha == pytest.approx(tire.C_alpha * J * lam**2, rel=1e-6)
+    assert sat.c_alpha < 0.05 * tire.C_alpha * J
 
 
 def test_pacejka_small_slip_stiffness_equals_file_value():
