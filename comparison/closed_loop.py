@@ -181,11 +181,6 @@ def start_condition(scenario) -> Start:
     return Start(speed=scenario.speed, omega=scenario.omega, torque=tuple(scenario.torque), **trim_vals)
 
 
-def initial_state(scenario, plant) -> np.ndarray:
-    """Plant state at t = 0 (``plant.reset`` of :func:`start_condition`)."""
-    return plant.reset(start_condition(scenario), V.Environment(bank=scenario.bank, hold_speed=scenario.hold_speed))
-
-
 def initial_actuation(scenario) -> np.ndarray:
     """W0 at t = 0 from the scenario's initial torques (and the VHS start trim's steer)."""
     W = np.zeros(8)

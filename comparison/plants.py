@@ -16,8 +16,6 @@ from vehicle.scenarios import parse_plant
 
 from .plugins import load_object
 
-from .names import PLANTS as PLANT_KINDS  # noqa: E402,F401
-
 
 def plant_spec(scenario, plant=None) -> dict:
     """The plant table: ``plant`` (a kind or ``module:attr`` string, ``--plant``) overrides the scenario's."""

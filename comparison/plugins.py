@@ -15,11 +15,6 @@ class PluginError(ValueError):
     """A ``module:attr`` spec cannot be loaded."""
 
 
-def is_spec(text) -> bool:
-    """Whether a plant or controller name is a user's ``module:attr``."""
-    return isinstance(text, str) and ":" in text
-
-
 def load_object(spec: str, what: str):
     """The object a ``module:attr`` spec names; ``what`` names the option in errors."""
     module_name, _, attr = spec.partition(":")

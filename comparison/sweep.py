@@ -167,7 +167,9 @@ def _scenario_ref(path, where: str, name: str):
     from vehicle.scenarios import ScenarioFileError, load_scenario
     given = Path(name)
     if given.suffix == ".toml" or "/" in name or given.is_file():
-        given = given if given.is_absolute() else (Path(path).parent / given if not given.is_file() else given)
+        # a relative path is from the current folder when the file is there, else from the sweep file's
+        if not given.is_absolute() and not given.is_file():
+            given = Path(path).parent / given
         ref = str(given.resolve())
     else:
         ref = name

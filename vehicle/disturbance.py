@@ -45,13 +45,18 @@ def disturbance_map(states: tuple, dt: float) -> np.ndarray:
     return out
 
 
-def with_disturbance(problem, d: np.ndarray):
-    """The problem with B_d d in every stage's affine term (``info["disturbance"]`` records d)."""
-    import dataclasses
+def _problem_map(problem) -> np.ndarray:
+    """B_d over all of a problem's states (zero on the rate-aware form's increment states)."""
     n0 = problem.info.get("vehicle_states", problem.n)
     Bd = np.zeros((problem.n, 2))
     Bd[:n0] = disturbance_map(problem.states[:n0], problem.dt)
-    shift = Bd @ np.asarray(d, float)
+    return Bd
+
+
+def with_disturbance(problem, d: np.ndarray):
+    """The problem with B_d d in every stage's affine term (``info["disturbance"]`` records d)."""
+    import dataclasses
+    shift = _problem_map(problem) @ np.asarray(d, float)
     if problem.info.get("time_invariant"):
         from .problem import _repeat
         Dd = _repeat(np.asarray(problem.Dd)[0] + shift, problem.N)
@@ -105,7 +110,5 @@ class DisturbanceEstimator:
         disturbance, added at the next update): the next prediction."""
         n = problem.info.get("vehicle_states", problem.n)
         x = np.concatenate([self._x, np.asarray(problem.x0, float)[n:]])      # the rate form's increments
-        Bd_full = np.zeros((problem.n, 2))
-        Bd_full[:n] = disturbance_map(problem.states[:n], problem.dt)
-        c0 = problem.affine()[0] - Bd_full @ self.d
+        c0 = problem.affine()[0] - _problem_map(problem) @ self.d
         self._last = (np.asarray(problem.A[0]) @ x + np.asarray(problem.B[0]) @ np.asarray(u0, float) + c0)[:n]

@@ -49,49 +49,17 @@ class VehicleFileError(ValueError):
         super().__init__(f"{where}: {reason}")
 
 
-# name -> (unit, kind of check, description).  The check names are
-# interpreted in _check_value; cross-field physics is checked in
+# The numeric fields of a vehicle file; each one's unit, plausible range and meaning are in
+# vehicle.schemas.QUANTITIES (once, for files and code alike).  Cross-field physics is checked in
 # VehicleParams.__post_init__.
-_NUMERIC_FIELDS: dict[str, tuple[str, str, str]] = {
-    "m": ("kg", "pos", "total mass"),
-    "m_s": ("kg", "pos", "sprung mass"),
-    "l_f": ("m", "pos", "CoG to front axle"),
-    "l_r": ("m", "pos", "CoG to rear axle"),
-    "t_f": ("m", "pos", "front track width"),
-    "t_r": ("m", "pos", "rear track width"),
-    "h_u": ("m", "pos", "unsprung-mass CoG height"),
-    "I_zz": ("kg m^2", "pos", "yaw inertia"),
-    "R_w": ("m", "pos", "effective wheel radius"),
-    "I_w": ("kg m^2", "pos", "wheel spin inertia"),
-    "C_alpha": ("N/rad", "pos", "tire cornering stiffness (per tire)"),
-    "C_sigma": ("N", "pos", "tire longitudinal slip stiffness (per tire)"),
-    "mu_x": ("-", "mu", "longitudinal friction coefficient"),
-    "mu_y": ("-", "mu", "lateral friction coefficient"),
-    "pacejka_C": ("-", "pos", "magic-formula shape factor C"),
-    "pacejka_E": ("-", "lt1", "magic-formula curvature factor E"),
-    "Q_max": ("N m", "finite", "largest wheel torque"),
-    "Q_min": ("N m", "finite", "smallest wheel torque"),
-    "delta_max": ("rad", "angle", "largest steer angle"),
-    "RI_max": ("-", "unit", "rollover-index bound"),
-    "lambda_max": ("-", "unit_open", "largest allowed wheel slip ratio"),
-    "alpha_max": ("rad", "angle", "rear slip-angle bound"),
-    "alpha_front_max": ("rad", "angle", "front slip-angle bound (the front_slip constraint; default alpha_max)"),
-    "k_us_d": ("s^2/m", "nonneg", "desired understeer gradient"),
-}
-_INERTIA = ("I_xx", "kg m^2")
-_ROLL_FORMS = {
-    "k_phi": ("N m/rad", "pos"),
-    "c_phi": ("N m s/rad", "nonneg"),
-    "k_s": ("N/m", "pos"),
-    "b_s": ("N s/m", "nonneg"),
-    "l_s": ("m", "pos"),
-}
+_NUMERIC_FIELDS = ("m", "m_s", "l_f", "l_r", "t_f", "t_r", "h_u", "I_zz", "R_w", "I_w", "C_alpha", "C_sigma",
+                   "mu_x", "mu_y", "pacejka_C", "pacejka_E", "Q_max", "Q_min", "delta_max", "RI_max", "lambda_max",
+                   "alpha_max", "alpha_front_max", "k_us_d")
+_INERTIA = "I_xx"
+#: the roll suspension: k_phi/c_phi, or the spring-damper k_s/b_s/l_s
+_ROLL_FORMS = ("k_phi", "c_phi", "k_s", "b_s", "l_s")
 #: The CoG and roll-axis heights: a file gives two of the three, each as what it is.
-_HEIGHTS = {
-    "h_cg": ("m", "pos", "CoG height of the whole car above ground"),
-    "h_s": ("m", "pos", "sprung-mass CoG above the roll axis"),
-    "h_ra": ("m", "nonneg", "roll-axis height above ground (0: at ground level)"),
-}
+_HEIGHTS = ("h_cg", "h_s", "h_ra")
 _NEEDED_BY_EV_ONLY = ("I_w",)
 
 
@@ -195,17 +163,17 @@ class VehicleParams:
             raise VehicleFileError(where, "tire_model", f"must be one of {TIRE_MODELS}, got {self.tire_model!r}")
         if self.dugoff_form not in DUGOFF_FORMS:
             raise VehicleFileError(where, "dugoff_form", f"must be one of {DUGOFF_FORMS}, got {self.dugoff_form!r}")
-        for name, (unit, check, _) in _NUMERIC_FIELDS.items():
-            _check_value(where, name, getattr(self, name), check)
+        for name in _NUMERIC_FIELDS:
+            _check_value(where, name, getattr(self, name))
         for name in ("C_alpha_f", "C_alpha_r"):
             if getattr(self, name) is not None:
                 _check_value(where, name, getattr(self, name))
         if (self.C_alpha_f is None) != (self.C_alpha_r is None):
             raise VehicleFileError(where, "C_alpha_f", "give both C_alpha_f and C_alpha_r, or neither")
         for name in ("I_xx_roll", "k_phi", "h_s"):
-            _check_value(where, name, getattr(self, name), "pos")
-        _check_value(where, "h_ra", self.h_ra, "nonneg")
-        _check_value(where, "c_phi", self.c_phi, "nonneg")
+            _check_value(where, name, getattr(self, name))
+        _check_value(where, "h_ra", self.h_ra)
+        _check_value(where, "c_phi", self.c_phi)
         if not self.m_s < self.m:
             raise VehicleFileError(where, "m_s", f"sprung mass {self.m_s} kg must be below the total mass {self.m} kg")
         if not self.Q_min <= self.Q_max:
@@ -273,7 +241,7 @@ class VehicleParams:
         return VehicleParams(**values)
 
 
-def _check_value(where, key, value, check=None):
+def _check_value(where, key, value):
     """Refuse a value that is not a finite number in the quantity's plausible range
     (:data:`vehicle.schemas.QUANTITIES`: units and ranges live there, once)."""
     why = QUANTITIES["I_xx" if key == "I_xx_roll" else key].check(value)
@@ -331,19 +299,20 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
             raise VehicleFileError(path, key, f"must be a string, got {value!r}")
         values[key] = value
 
-    known = set(_NUMERIC_FIELDS) | {_INERTIA[0]} | set(_ROLL_FORMS) | set(_HEIGHTS) | {"C_alpha_f", "C_alpha_r"}
+    known = set(_NUMERIC_FIELDS) | {_INERTIA} | set(_ROLL_FORMS) | set(_HEIGHTS) | {"C_alpha_f", "C_alpha_r"}
     unknown = set(raw) - known
     if unknown:
         key = sorted(unknown)[0]
         raise VehicleFileError(path, key, f"unknown field{suggest(key, sorted(known | {'tire_model', 'dugoff_form'}))}")
 
     optional = {"pacejka_C", "pacejka_E", "alpha_front_max"} | (set(_NEEDED_BY_EV_ONLY) if values["model"] != "general_ev" else set())
-    for key, (unit, _check, _desc) in _NUMERIC_FIELDS.items():
+    for key in _NUMERIC_FIELDS:
+        q = QUANTITIES[key]
         if key not in raw:
             if key in optional:
                 continue
-            raise VehicleFileError(path, key, f"required field is missing ({_desc}, in {unit})")
-        values[key], sources[key] = _quantity(path, raw, key, unit)
+            raise VehicleFileError(path, key, f"required field is missing ({q.what}, in {q.unit})")
+        values[key], sources[key] = _quantity(path, raw, key, q.unit)
     if "I_w" not in values:
         values["I_w"] = 1.0  # unused by the VHS model (no wheel states)
         sources["I_w"] = "unused placeholder: the VHS model has no wheel-spin states"
@@ -353,11 +322,11 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
     if len(axles) == 1:
         raise VehicleFileError(path, axles[0], "give both C_alpha_f and C_alpha_r (per axle), or neither")
     for key in axles:
-        values[key], sources[key] = _quantity(path, raw, key, "N/rad")
+        values[key], sources[key] = _quantity(path, raw, key, QUANTITIES[key].unit)
 
-    if _INERTIA[0] not in raw:
+    if _INERTIA not in raw:
         raise VehicleFileError(path, "I_xx", "required field is missing (roll inertia, in kg m^2)")
-    i_xx, sources["I_xx"] = _quantity(path, raw, "I_xx", _INERTIA[1])
+    i_xx, sources["I_xx"] = _quantity(path, raw, "I_xx", QUANTITIES["I_xx"].unit)
     about = raw["I_xx"].get("about")
     if about == "roll_axis":
         values["I_xx_roll"] = i_xx
@@ -374,7 +343,7 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
         for key in ("k_s", "b_s", "l_s"):
             if key not in raw:
                 raise VehicleFileError(path, key, "required with the spring-damper suspension form")
-        q = {k: _quantity(path, raw, k, _ROLL_FORMS[k][0]) for k in ("k_s", "b_s", "l_s")}
+        q = {k: _quantity(path, raw, k, QUANTITIES[k].unit) for k in ("k_s", "b_s", "l_s")}
         for k, (_v, src) in q.items():
             sources[k] = src
         values["k_phi"] = q["k_s"][0] * q["l_s"][0] ** 2 / 2
@@ -384,7 +353,7 @@ def parse_vehicle(raw: dict, path: str | Path) -> VehicleParams:
         for key in ("k_phi", "c_phi"):
             if key not in raw:
                 raise VehicleFileError(path, key, "required field is missing (or give k_s, b_s, l_s)")
-            values[key], sources[key] = _quantity(path, raw, key, _ROLL_FORMS[key][0])
+            values[key], sources[key] = _quantity(path, raw, key, QUANTITIES[key].unit)
     return VehicleParams(**values, sources=sources, path=str(path))
 
 
@@ -397,8 +366,7 @@ def _heights(path, raw, values, sources) -> None:
                                           "the third follows from m h_cg = m_s (h_ra + h_s) + m_u h_u")
     h = {}
     for key in given:
-        unit = _HEIGHTS[key][0]
-        h[key], sources[key] = _quantity(path, raw, key, unit)
+        h[key], sources[key] = _quantity(path, raw, key, QUANTITIES[key].unit)
     m, m_s, h_u = values["m"], values["m_s"], values["h_u"]
     if "h_cg" in h:
         h_sprung = (m * h["h_cg"] - (m - m_s) * h_u) / m_s

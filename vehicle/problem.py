@@ -768,6 +768,9 @@ def _check_actuation(p: VehicleParams, W0: np.ndarray) -> None:
     steer, torque = W0[1::2], W0[0::2]
     tol_s = 1e-6 * p.delta_max
     tol_q = 1e-6 * max(1.0, abs(p.Q_max), abs(p.Q_min))
+    if np.abs(steer).max() <= p.delta_max + tol_s and p.Q_min - tol_q <= torque.min() \
+            and torque.max() <= p.Q_max + tol_q:
+        return
     for i, w in enumerate(WHEELS):
         if abs(steer[i]) > p.delta_max + tol_s:
             raise ValueError(f"W0 steer_{w} = {steer[i]:.6g} rad is beyond the vehicle's delta_max = {p.delta_max} rad")

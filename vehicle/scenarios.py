@@ -48,6 +48,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from .actuators import Actuators
+from .commonroad_plant import MODELS as CR_MODELS, VEHICLES as CR_VEHICLES
 from .datafiles import read_toml, shipped
 from .params import VehicleFileError, VehicleParams, load_vehicle
 from .problem import MPCSettings, SettingsError, decision_map, paper_settings
@@ -256,12 +257,11 @@ def parse_scenario(raw: dict, path) -> Scenario:
                     plant=plant, actuators=actuators, **vals)
 
 
-#: CommonRoad plant kinds (vehicle.commonroad_plant.MODELS) and their options' checks.
-COMMONROAD_KINDS = ("commonroad-mb", "commonroad-std", "commonroad-st")
+#: CommonRoad plant kinds and their options' checks (the models and parameter sets of vehicle.commonroad_plant).
+COMMONROAD_KINDS = tuple(CR_MODELS)
 _PLANT_OPTIONS = {
     "latstab": {"tire": (str, lambda v: v in PLANT_TIRES, f"must be one of {PLANT_TIRES}")},
-    "commonroad": {"vehicle": (str, lambda v: v in ("bmw_320i", "ford_escort", "vw_vanagon"),
-                               "must be one of bmw_320i, ford_escort, vw_vanagon"),
+    "commonroad": {"vehicle": (str, lambda v: v in CR_VEHICLES, f"must be one of {', '.join(CR_VEHICLES)}"),
                    "steer_time_constant": (float, lambda v: 1e-3 <= v <= 1.0, "must be in [0.001, 1] s"),
                    "steering_rate_max": (float, lambda v: 0 < v <= 10, "must be in (0, 10] rad/s"),
                    "speed_gain": (float, lambda v: 0 < v <= 50, "must be in (0, 50] 1/s"),
