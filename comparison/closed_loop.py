@@ -69,6 +69,7 @@ class ReferenceGenerator:
         self.k_cp = 0
         self.s = None
         self._tire = V.make_tire(scenario.vehicle)
+        self._refs: dict = {}          # (kappa, bank) -> (trim reference, its largest slip angle)
 
     def trim(self, kappa: float, bank: float):
         """Cached trim at (kappa, bank); None where the tires cannot hold it."""
@@ -88,12 +89,20 @@ class ReferenceGenerator:
         return self._trim_exact(kappa, bank)
 
     def _trim_exact(self, kappa: float, bank: float) -> tuple[np.ndarray, float]:
-        from vehicle.models.vhs import ROLL_SIGN
-        from vehicle.trim import trim_reference
-        t = self.trim(kappa, bank)
-        if t is None:
-            return np.array([0.0, 0.0, 0.0, self.sc.speed * kappa, 0.0, 0.0]), np.nan
-        return trim_reference(t, True, ROLL_SIGN), t.max_abs_alpha
+        key = (kappa, bank)
+        hit = self._refs.get(key)
+        if hit is None:
+            from vehicle.models.vhs import ROLL_SIGN
+            from vehicle.trim import trim_reference
+            t = self.trim(kappa, bank)
+            if t is None:
+                hit = np.array([0.0, 0.0, 0.0, self.sc.speed * kappa, 0.0, 0.0]), np.nan
+            else:
+                hit = trim_reference(t, True, ROLL_SIGN), t.max_abs_alpha
+            if len(self._refs) > 100_000:
+                self._refs.clear()
+            self._refs[key] = hit
+        return hit
 
     def _next_checkpoint(self, x: float):
         """The first checkpoint not yet passed at x (None after the last); advances ``k_cp``."""

@@ -49,7 +49,8 @@ def _make_inner(scenario, spec, plant_params):
     pp = plant_params or scenario.vehicle
     if kind == "latstab":
         return V.Plant(pp, V.make_tire(pp, scenario.plant_tire, mu_scale=scenario.mu_scale),
-                       V.Environment(bank=scenario.bank, hold_speed=scenario.hold_speed))
+                       V.Environment(bank=scenario.bank, hold_speed=scenario.hold_speed),
+                       engine=spec.get("engine", "compiled"))
     if plant_params is not None and plant_params != scenario.vehicle:
         raise ValueError(f"plant {kind!r}: model error (a changed plant vehicle) applies to the latstab plant only")
     if scenario.mu_scale != 1.0 or scenario.plant_tire:

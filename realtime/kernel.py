@@ -28,14 +28,12 @@ import ctypes
 import hashlib
 import os
 import platform
-import shutil
-import subprocess
-import sysconfig
-import tempfile
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+
+from vehicle.ops import build_shared, cache_dir
 
 SOURCE = Path(__file__).with_name("kernel.c")
 #: set to "0" to keep the numpy path
@@ -54,34 +52,8 @@ _TRIED = False
 status = "not loaded yet"
 
 
-def cache_dir() -> Path:
-    """Where compiled kernels are kept."""
-    if os.environ.get("LATSTAB_CACHE_DIR"):
-        return Path(os.environ["LATSTAB_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "latstab"
-
-
-def _compiler() -> str | None:
-    for cand in (os.environ.get("CC"), (sysconfig.get_config_var("CC") or "").split(" ")[0], "cc", "gcc"):
-        if cand and shutil.which(cand):
-            return shutil.which(cand)
-    return None
-
-
 def _build(target: Path) -> None:
-    cc = _compiler()
-    if cc is None:
-        raise RuntimeError("no C compiler found (set CC, or install gcc)")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-    os.close(fd)
-    cmd = [cc, "-O2", "-fPIC", "-shared", "-o", tmp, str(SOURCE)]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        os.unlink(tmp)
-        raise RuntimeError(f"compiling {SOURCE.name} failed ({' '.join(cmd)}):\n{proc.stderr.strip()}")
-    os.replace(tmp, target)           # atomic: concurrent workers never load a half-written file
+    build_shared(SOURCE, target)
 
 
 def _load():

@@ -47,15 +47,15 @@ def rollover_index(p: VehicleParams, phi, phi_dot):
     return c1 * phi + c2 * phi_dot
 
 
-def normal_loads(p: VehicleParams, phi, phi_dot, bank: float = 0.0) -> dict:
+def normal_loads(p: VehicleParams, phi, phi_dot, bank: float = 0.0, ops: MathOps = NUMPY) -> dict:
     """Tire normal loads F_z [N] per wheel.
 
     Static loads from the axle positions with gravity's road-normal part
     g cos(bank); lateral transfer F_z,R - F_z,L = m g RI, shared between the
     axles in proportion to their static loads.  ``phi`` [rad], ``phi_dot``
-    [rad/s] in the ISO sign (right side down positive), ``bank`` [rad].
+    [rad/s] in the ISO sign (right side down positive), ``bank`` [rad] (a symbol of ``ops`` too).
     """
-    g_n = GRAVITY * math.cos(bank)
+    g_n = GRAVITY * (math.cos(bank) if isinstance(bank, (int, float)) else ops.cos(bank))
     transfer = p.m * GRAVITY * rollover_index(p, phi, phi_dot)
     l = p.wheelbase
     share = {"f": p.l_r / l, "r": p.l_f / l}

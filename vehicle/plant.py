@@ -27,7 +27,9 @@ The right-hand side is written once against a math-ops namespace
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -76,7 +78,7 @@ def corner_forces(state: dict, inputs: dict, p: VehicleParams, tire, env: Enviro
         sigma = slip_ratios(p, u, v_y, r, steer, omega, ops)
     else:
         sigma = {w: 0.0 for w in WHEELS}
-    loads = normal_loads(p, state["phi"], state["phi_dot"], env.bank)
+    loads = normal_loads(p, state["phi"], state["phi_dot"], env.bank, ops)
     a, s = longitudinal_offsets(p), lateral_offsets(p)
     out = {"F_X": 0.0, "F_Y": 0.0, "M_Z": 0.0}
     for i, w in enumerate(WHEELS):
@@ -98,7 +100,9 @@ def plant_rhs(state: dict, inputs: dict, p: VehicleParams, tire, env: Environmen
     u, v_y, r, psi = state["u"], state["v_y"], state["r"], state["psi"]
     phi, phi_dot = state["phi"], state["phi_dot"]
     mh = p.m_s * p.h_s
-    roll_rhs = -p.k_phi * phi - p.c_phi * phi_dot + p.m_s * GRAVITY * np.cos(env.bank) * p.h_s * ops.sin(phi)
+    scalar_bank = isinstance(env.bank, (int, float))
+    cos_b, sin_b = (math.cos(env.bank), math.sin(env.bank)) if scalar_bank else (ops.cos(env.bank), ops.sin(env.bank))
+    roll_rhs = -p.k_phi * phi - p.c_phi * phi_dot + p.m_s * GRAVITY * cos_b * p.h_s * ops.sin(phi)
     D = p.roll_denominator
     a_lat = (p.I_xx_roll * f["F_Y"] + mh * roll_rhs) / D
     phi_ddot = (mh * f["F_Y"] + p.m * roll_rhs) / D
@@ -107,7 +111,7 @@ def plant_rhs(state: dict, inputs: dict, p: VehicleParams, tire, env: Environmen
         "y": u * ops.sin(psi) + v_y * ops.cos(psi),
         "psi": r,
         "u": 0.0 if env.hold_speed else f["F_X"] / p.m + v_y * r,
-        "v_y": a_lat - u * r + GRAVITY * np.sin(env.bank),
+        "v_y": a_lat - u * r + GRAVITY * sin_b,
         "r": f["M_Z"] / p.I_zz,
         "phi": phi_dot,
         "phi_dot": phi_ddot,
@@ -137,14 +141,27 @@ class Plant:
         5 ms for the VHS car.
     """
 
-    def __init__(self, params: VehicleParams, tire, env: Environment | None = None, max_step: float | None = None):
+    def __init__(self, params: VehicleParams, tire, env: Environment | None = None, max_step: float | None = None,
+                 engine: str = "compiled"):
         if max_step is None:
             max_step = 1e-3 if params.model == "general_ev" else 5e-3
         if not (isinstance(max_step, (int, float)) and 0 < max_step < float("inf")):
             raise ValueError(f"max_step must be a positive time in s, got {max_step!r}")
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
         self.params, self.tire, self.env, self.max_step = params, tire, env or Environment(), float(max_step)
         self.states = plant_states(params)
         self.name = f"latstab ({type(tire).__name__.removesuffix('Tire').lower()} tires)"
+        self._engine = engine
+        self._hash_ok = _hashable(params, tire)
+
+    @property
+    def engine(self) -> str:
+        """What integrates the equations: ``"c"`` (generated C), ``"vm"`` (CasADi's virtual machine,
+        where no C compiler exists) or ``"python"`` (Python floats, the oracle)."""
+        if self._engine == "python" or not self._hash_ok:
+            return "python"
+        return _diagnostics_function(self.params, self.tire).engine
 
     def reset(self, start, env: Environment | None = None) -> np.ndarray:
         """The state at t = 0 from a :class:`vehicle.plant_interface.Start` (the interface's reset)."""
@@ -193,6 +210,9 @@ class Plant:
             raise ValueError(f"dt must be a positive time in s, got {dt!r}")
         substeps = max(1, int(np.ceil(dt / self.max_step - 1e-9)))
         h = dt / substeps
+        if self._engine == "compiled" and self._hash_ok:
+            fn = _step_function(self.params, self.tire, bool(self.env.hold_speed), substeps)
+            return fn(x, w, float(self.env.bank), h)[0]
         for _ in range(substeps):
             k1 = self.rhs_vector(x, w)
             k2 = self.rhs_vector(x + 0.5 * h * k1, w)
@@ -203,6 +223,9 @@ class Plant:
 
     def diagnostics(self, x: np.ndarray, w: np.ndarray) -> dict:
         """Slip angles, slip ratios, loads and forces at state x, input w (floats)."""
+        if self._engine == "compiled" and self._hash_ok:
+            vals = _diagnostics_function(self.params, self.tire)(x, w, float(self.env.bank))[0]
+            return dict(zip(DIAGNOSTICS, (float(v) for v in vals)))
         state = dict(zip(self.states, (float(v) for v in x)))
         inputs = dict(zip(ACTUATORS, (float(v) for v in w)))
         return corner_forces(state, inputs, self.params, self.tire, self.env, SCALAR)
@@ -222,3 +245,70 @@ class Plant:
             if key in x and key not in values:
                 x[key] = x["u"] / self.params.R_w
         return np.array([float(x[n]) for n in self.states])
+
+
+#: the plant's engines: its equations as one compiled function, or Python floats (the oracle)
+ENGINES = ("compiled", "python")
+#: the quantities :meth:`Plant.diagnostics` returns, in the compiled function's output order
+DIAGNOSTICS = tuple(f"{q}_{w}" for w in WHEELS for q in ("alpha", "sigma", "F_z", "f_x", "f_y")) + ("F_X", "F_Y", "M_Z")
+
+
+def _hashable(*objs) -> bool:
+    try:
+        for o in objs:
+            hash(o)
+    except TypeError:      # a user's tire or parameter object that cannot key the cache: Python floats
+        return False
+    return True
+
+
+def _symbolic(p: VehicleParams, tire, hold_speed: bool):
+    """The right-hand side on CasADi symbols: f(x list, w list, bank) -> derivative list."""
+    from .ops import casadi_ops
+    cops, names = casadi_ops(), plant_states(p)
+
+    def rhs(x, w, bank):
+        env = Environment(bank=bank, hold_speed=hold_speed)
+        d = plant_rhs(dict(zip(names, x)), dict(zip(ACTUATORS, w)), p, tire, env, cops)
+        return [d[n] for n in names]
+    return rhs, cops
+
+
+@lru_cache(maxsize=64)
+def _step_function(p: VehicleParams, tire, hold_speed: bool, substeps: int):
+    """The RK4 step of ``substeps`` equal substeps, (x, w, bank, h) -> x, compiled (cached per
+    vehicle, tire, speed control and substep count; the bank and substep length are inputs)."""
+    from .ops import compile_function
+    return compile_function(step_symbolic(p, tire, hold_speed, substeps))
+
+
+def step_symbolic(p: VehicleParams, tire, hold_speed: bool, substeps: int):
+    """The CasADi Function of :func:`_step_function` before it is compiled."""
+    from .ops import symbolic_function
+    rhs, _ = _symbolic(p, tire, hold_speed)
+    n = len(plant_states(p))
+
+    def substep(x, w, bank, h):
+        h = h[0]
+
+        def at(k, c):
+            return [xi + c * h * ki for xi, ki in zip(x, k)]
+        k1 = rhs(x, w, bank[0])
+        k2 = rhs(at(k1, 0.5), w, bank[0])
+        k3 = rhs(at(k2, 0.5), w, bank[0])
+        k4 = rhs(at(k3, 1.0), w, bank[0])
+        return [[xi + h / 6 * (a + 2 * b + 2 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]]
+    return symbolic_function(f"latstab_plant_{p.model}", substep, (n, len(ACTUATORS), 1, 1), fold=substeps)
+
+
+@lru_cache(maxsize=64)
+def _diagnostics_function(p: VehicleParams, tire):
+    """(x, w, bank) -> the :data:`DIAGNOSTICS` values, compiled."""
+    from .ops import casadi_ops, compile_function, symbolic_function
+    cops, names = casadi_ops(), plant_states(p)
+
+    def diag(x, w, bank):
+        f = corner_forces(dict(zip(names, x)), dict(zip(ACTUATORS, w)), p, tire,
+                          Environment(bank=bank[0]), cops)
+        return [[f[k] for k in DIAGNOSTICS]]
+    return compile_function(symbolic_function(f"latstab_corners_{p.model}", diag, (len(names), len(ACTUATORS), 1)))

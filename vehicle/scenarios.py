@@ -259,8 +259,10 @@ def parse_scenario(raw: dict, path) -> Scenario:
 
 #: CommonRoad plant kinds and their options' checks (the models and parameter sets of vehicle.commonroad_plant).
 COMMONROAD_KINDS = tuple(CR_MODELS)
+from .plant import ENGINES as PLANT_ENGINES      # noqa: E402  compiled equations, or Python floats
 _PLANT_OPTIONS = {
-    "latstab": {"tire": (str, lambda v: v in PLANT_TIRES, f"must be one of {PLANT_TIRES}")},
+    "latstab": {"tire": (str, lambda v: v in PLANT_TIRES, f"must be one of {PLANT_TIRES}"),
+                "engine": (str, lambda v: v in PLANT_ENGINES, f"must be one of {PLANT_ENGINES}")},
     "commonroad": {"vehicle": (str, lambda v: v in CR_VEHICLES, f"must be one of {', '.join(CR_VEHICLES)}"),
                    "steer_time_constant": (float, lambda v: 1e-3 <= v <= 1.0, "must be in [0.001, 1] s"),
                    "steering_rate_max": (float, lambda v: 0 < v <= 10, "must be in (0, 10] rad/s"),

@@ -217,17 +217,19 @@ _WHEELS_CACHE: dict = {}
 
 
 def _wheel(tire, i: int):
-    """Wheel i's copy of a tire law whose parameters may be per wheel (cached)."""
-    if not any(isinstance(getattr(tire, f.name), tuple) for f in fields(tire)):
-        return tire
+    """Wheel i's copy of a tire law whose parameters may be per wheel (cached; the law itself when
+    none is)."""
     key = (id(tire), i)
     hit = _WHEELS_CACHE.get(key)
     if hit is None or hit[0] is not tire:
-        vals = {f.name: (getattr(tire, f.name)[i] if isinstance(getattr(tire, f.name), tuple) else getattr(tire, f.name))
-                for f in fields(tire)}
+        if not any(isinstance(getattr(tire, f.name), tuple) for f in fields(tire)):
+            law = tire
+        else:
+            law = replace(tire, **{f.name: (getattr(tire, f.name)[i] if isinstance(getattr(tire, f.name), tuple)
+                                            else getattr(tire, f.name)) for f in fields(tire)})
         if len(_WHEELS_CACHE) > 256:
             _WHEELS_CACHE.clear()
-        hit = _WHEELS_CACHE[key] = (tire, replace(tire, **vals))
+        hit = _WHEELS_CACHE[key] = (tire, law)
     return hit[1]
 
 
