@@ -12,6 +12,7 @@ import sys
 
 from . import cli_values as V
 from .names import CONTROLLERS, PLANTS
+from vehicle.problem import LINEARIZATIONS
 
 
 _positive = V.positive
@@ -123,8 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
     cc.add_argument("scenario", nargs="+", help="scenario names (see 'latstab scenarios') or TOML paths")
     cc.add_argument("--steps", type=V.steps, default=None, help="closed-loop steps (default: the scenario's)")
     cc.add_argument("--every", type=V.integer(1, V.MAX_STEPS), default=1, help="compare every k-th step")
-    cc.add_argument("--linearization", choices=("trajectory", "paper"), default="trajectory",
-                    help="tire linearization: along the previous plan (LTV, default) or at the current state")
+    cc.add_argument("--linearization", choices=LINEARIZATIONS, default="trajectory",
+                    help="the stage models: the paper's along the previous plan (LTV, default) or at the current "
+                         "state, or the plant's own Jacobian at the current state or along the previous plan")
     cc.add_argument("--realtime-tol", type=_positive, default=1e-8,
                     help="OSQP eps for the check (the realtime default is 1e-5; this compares formulations)")
     cc.add_argument("--controller", type=_controller, default=None, metavar="CONTROLLER",

@@ -196,3 +196,14 @@ def compile_function(fn, use_c: bool | None = None) -> CompiledFunction:
             except RuntimeError:
                 return CompiledFunction(fn, "vm")
     return CompiledFunction(ca.external(fn.name(), str(target)), "c")
+
+
+def symbolic_jacobian(name: str, build: Callable, sizes: tuple[int, ...], wrt: tuple[int, ...]):
+    """A CasADi Function (inputs) -> (f, df/d input k for k in ``wrt``) by algorithmic
+    differentiation of ``build(*symbols) -> list of scalar outputs`` (see :func:`symbolic_function`);
+    each Jacobian is dense, row-major flattened (len(f) x sizes[k])."""
+    import casadi as ca
+    syms = [ca.SX.sym(f"i{k}", n) for k, n in enumerate(sizes)]
+    f = ca.vertcat(*build(*[[s[j] for j in range(s.numel())] for s in syms]))
+    outs = [f] + [ca.reshape(ca.densify(ca.jacobian(f, syms[k])).T, -1, 1) for k in wrt]
+    return ca.Function(name, syms, outs)

@@ -36,7 +36,10 @@ from .params import VehicleParams
 from .plant import plant_states
 from .records import build_frozen
 
-LINEARIZATIONS = ("paper", "trajectory")
+#: "paper": the paper's models at the measured state, held over the horizon; "trajectory": the
+#: same along the previous plan; "jacobian" / "jacobian_trajectory": the plant's own Jacobian
+#: (:mod:`vehicle.models.jacobian`) at the measured state / along the previous plan
+LINEARIZATIONS = ("paper", "trajectory", "jacobian", "jacobian_trajectory")
 CONSTRAINTS = ("rear_slip", "yaw_rate", "rollover", "wheel_speed", "front_slip")
 
 
@@ -66,7 +69,8 @@ class MPCSettings:
     tie_front_steer : bool
         Both front wheels steer by one decision ``steer_front``.
     linearization : str
-        ``"paper"`` or ``"trajectory"``.
+        ``"paper"``, ``"trajectory"``, ``"jacobian"`` or ``"jacobian_trajectory"``
+        (:data:`LINEARIZATIONS`).
     variant : str
         ``"corrected"`` or ``"paper"`` model equations.
     discretization : str
@@ -324,6 +328,8 @@ def plant_state_from_model(p: VehicleParams, states: tuple, x_model: np.ndarray,
     for s in ("v_y", "r"):
         x[s] = vals[s]
     x["phi"], x["phi_dot"] = roll * vals["phi"], roll * vals["phi_dot"]
+    if "e_psi" in vals:              # the heading to the line (the plant Jacobian's y row reads it)
+        x["psi"] = vals["e_psi"]
     for w in WHEELS:
         key = f"omega_{w}"
         if key in x:
@@ -426,13 +432,20 @@ def _static(p: VehicleParams, settings: MPCSettings, states: tuple, u: float) ->
     return out
 
 
-def _stage_model(p, settings, x_plant, W, tire, bank, zoh=None):
+def _stage_model(p, settings, x_plant, W, tire, bank, zoh=None, psi_ref: float = 0.0):
     op = operating_point(p, x_plant, W, tire, bank)
-    lm = linear_model(p, op, actuators=settings.actuators, variant=settings.variant, path=settings.path_model)
+    if settings.linearization.startswith("jacobian"):
+        from .models.jacobian import jacobian_model
+        struct = model_structure(p, op.speed, settings.variant, settings.path_model)
+        lm = jacobian_model(p, tire, struct, x_plant, W, settings.actuators, bank, psi_ref,
+                            vhs.ROLL_SIGN if p.model == "vhs" else 1.0)
+    else:
+        lm = linear_model(p, op, actuators=settings.actuators, variant=settings.variant, path=settings.path_model)
     return op, discretize(lm, settings.dt, settings.discretization, zoh=zoh)
 
 
-def numpy_stage(p: VehicleParams, settings: MPCSettings, plant_x, W0, tire, bank: float = 0.0, x0=None, zoh=None):
+def numpy_stage(p: VehicleParams, settings: MPCSettings, plant_x, W0, tire, bank: float = 0.0, x0=None, zoh=None,
+                psi_ref: float = 0.0):
     """One stage's (OperatingPoint, DiscreteModel, caps) by the numpy path.
 
     ``caps`` (given the model state ``x0``, else None) is (drive, brake, circle), each (4,)
@@ -442,7 +455,7 @@ def numpy_stage(p: VehicleParams, settings: MPCSettings, plant_x, W0, tire, bank
     (:func:`vehicle.derived.friction_circle_torque`).  The realtime controller's
     compiled ``realtime.kernel.stage`` computes the same in one call.
     """
-    op, d = _stage_model(p, settings, plant_x, W0, tire, bank, zoh)
+    op, d = _stage_model(p, settings, plant_x, W0, tire, bank, zoh, psi_ref)
     if x0 is None:
         return op, d, None
     u = op.speed
@@ -556,23 +569,28 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     decisions, G = st["decisions"], st["G"]
     x0 = model_state(p, plant_x, struct, y_ref=y_ref, psi_ref=psi_ref)
 
-    def linearize(x_plant, W, x_caps):
-        """(op, model, caps) by the ``stage`` hook, else (or when it declines) by numpy."""
-        out = stage(p, settings, x_plant, W, tire, bank, x_caps) if stage is not None else None
-        return out or numpy_stage(p, settings, x_plant, W, tire, bank, x_caps, zoh)
-    op0, d0, caps = linearize(plant_x, W0, x0 if st["slip_caps"] else None)
-    stages = [d0] * N
     mode = settings.linearization
+    exact = mode.startswith("jacobian")
+
+    def linearize(x_plant, W, x_caps, line_psi=0.0):
+        """(op, model, caps) by the ``stage`` hook, else (or when it declines, or the plant's
+        Jacobian is the model) by numpy."""
+        out = stage(p, settings, x_plant, W, tire, bank, x_caps) if stage is not None and not exact else None
+        return out or numpy_stage(p, settings, x_plant, W, tire, bank, x_caps, zoh, line_psi)
+    op0, d0, caps = linearize(plant_x, W0, x0 if st["slip_caps"] else None, psi_ref)
+    stages = [d0] * N
+    base_mode = "jacobian" if exact else "paper"
+    along = mode in ("trajectory", "jacobian_trajectory")
     if previous_plan is not None and np.shape(previous_plan[0])[1] != len(states):
         # a rate-aware plan carries its steer increments as states: the vehicle's come first
         previous_plan = (np.asarray(previous_plan[0])[:, :len(states)],) + tuple(previous_plan[1:])
-    if mode == "trajectory" and previous_plan is not None and _needed_slack(st, previous_plan[0]):
+    if along and previous_plan is not None and _needed_slack(st, previous_plan[0]):
         # a plan that had to violate a state constraint predicts states the constraints exist to
         # keep the car out of (on the EV: wheel speeds beyond the slip band, where the tire's slip
         # stiffness is near zero); linearized there, the next plan is wilder still
-        mode = "paper (the previous plan needed slack)"
+        mode = f"{base_mode} (the previous plan needed slack)"
         previous_plan = None
-    if mode == "trajectory" and previous_plan is not None:
+    if along and previous_plan is not None:
         X_prev, u_prev = previous_plan[0], previous_plan[1]
         # the previous plan's absolute actuation: its decisions are increments about its own W0
         # (this step's W0 already holds its first increment)
@@ -583,8 +601,8 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             jj = min(j + 1, N - 1)
             xs = plant_state_from_model(p, states, X_prev[min(j + 1, N)], u)
             stages.append(linearize(xs, W_prev + G @ u_prev[jj], None)[1])
-    elif mode == "trajectory":
-        mode = "paper (no previous plan)"
+    elif along and mode == settings.linearization:
+        mode = f"{base_mode} (no previous plan)"
     time_invariant = len(stages) == N and all(d is d0 for d in stages)
     if time_invariant:  # read-only views: no copies on the realtime path
         A, B, Ed = _repeat(d0.Ad, N), _repeat(d0.Ed @ st["TG"], N), _repeat(d0.Ed, N)

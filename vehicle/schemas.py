@@ -222,7 +222,7 @@ class ControllerTable(Strict):
     P: Union[Literal["Q", "dare"], Annotated[list[Weight], Field(min_length=1, max_length=20)]] = None
     actuators: Literal["torque_vectoring", "front_steer", "all"] = None
     tie_front_steer: bool = None
-    linearization: Literal["paper", "trajectory"] = None
+    linearization: Literal["paper", "trajectory", "jacobian", "jacobian_trajectory"] = None
     variant: Literal["corrected", "paper"] = None
     discretization: Literal["zoh", "euler"] = None
     path_model: bool = None

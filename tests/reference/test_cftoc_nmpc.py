@@ -50,6 +50,20 @@ def test_cftoc_agrees_with_realtime_qp_on_ltv_problems_of_both_paper_scenarios()
     assert per_d.cost_reference.max() > 1.0 and per_e.cost_reference.max() > 1.0
 
 
+@pytest.mark.parametrize("linearization", ["jacobian", "jacobian_trajectory"])
+def test_cftoc_agrees_with_realtime_qp_on_plant_jacobian_problems(linearization):
+    """The plant-Jacobian stage models reach the CFTOC as the same matrices: the realtime QP
+    matches it to 1e-8 of the input range (the issue's bar), on both vehicles."""
+    for name, steps in (("dallara_overtake_nominal", 40), ("ev_torque_vectoring_limit", 30)):
+        per, traj = crosscheck(name, steps=steps, every=5, linearization=linearization)
+        assert (per.reference_status == "optimal").all() and (per.realtime_status == "optimal").all()
+        assert per.du_scaled.max() <= 1e-8, (name, per.du_scaled.idxmax())
+        assert per.cost_gap.max() <= COST_TOL
+        assert traj.attrs["status"] == "completed"
+        if linearization == "jacobian_trajectory":
+            assert (~per.time_invariant).sum() >= len(per) - 1
+
+
 def test_cftoc_objective_is_the_problem_cost_and_params_load_in_order():
     p = V.load_vehicle("dallara_av21")
     s = paper_settings(p, path_model=True)
