@@ -16,6 +16,7 @@ says so; a plan that needs slack is returned and flagged.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -58,9 +59,10 @@ class StepResult:
     solve_time : float
         Solver time [s].
     step_time : float
-        Whole step [s]: linearize + condense + update + solve.
+        The whole :meth:`RealtimeMPC.step` call [s]: linearize, build, condense, solve, and the plan's
+        states, slack, cost and command.
     timings : dict
-        Seconds per phase (``build``, ``condense``, ``solve``).
+        Seconds per phase (``build``, ``condense``, ``solve``, ``finish``); they sum to ``step_time``.
     slack : ndarray (N, c)
         Planned violation per stage and state constraint, physical units.
     max_slack : dict
@@ -183,8 +185,9 @@ class RealtimeMPC:
             u_plan = self._fallback(problem)
             if not np.isfinite(u_plan).all():
                 u_plan = np.zeros((problem.N, problem.m))
-        X = problem.simulate(u_plan)                 # once per step: slack, plan and cost all use it
-        slack = sol.slack if "fallback" not in flags else problem.violation(X[1:])
+        X = kernel.rollout(problem, u_plan)          # once per step: slack, plan and cost all use it
+        fallback = "fallback" in flags
+        slack = sol.slack if not fallback else problem.violation(X[1:])
         scale = np.maximum(np.maximum(np.abs(problem.h_lb), np.abs(problem.h_ub)), 1e-12)
         if slack.size and np.max(slack / scale) > SLACK_FLAG:
             flags.append("slack")
@@ -193,15 +196,21 @@ class RealtimeMPC:
             self.estimator.applied(problem, u_plan[0])
         command = clip_command(self.params, problem.W0 + increment)
         increment = command - problem.W0
+        # an optimal QP point's objective is the problem's cost (realtime.qp); anything else is costed
+        cost = sol.objective if (sol.status == "optimal" and not fallback and math.isfinite(sol.objective)) \
+            else problem.cost(u_plan, X)
         result = StepResult(
             command=command, increment=increment, plan_u=u_plan, plan_x=X, status=sol.status,
-            flags=tuple(flags), iterations=sol.iterations, solve_time=sol.solve_time, step_time=t3 - t0,
+            flags=tuple(flags), iterations=sol.iterations, solve_time=sol.solve_time, step_time=0.0,
             timings={"build": t1 - t0, "condense": t2 - t1, "solve": t3 - t2}, slack=slack,
-            max_slack={name: float(slack[:, i].max(initial=0.0)) for i, name in enumerate(problem.constraint_names)},
-            cost=problem.cost(u_plan, X), problem=problem, solution=sol if "fallback" not in flags else None,
+            max_slack=dict(zip(problem.constraint_names, slack.max(axis=0, initial=0.0).tolist())),
+            cost=float(cost), problem=problem, solution=sol if not fallback else None,
             message=message, disturbance=None if self.estimator is None else self.estimator.estimate,
         )
         self._prev = result
+        t4 = time.perf_counter()
+        result.timings["finish"] = t4 - t3
+        result.step_time = t4 - t0               # the whole call, but for returning
         return result
 
     def _fallback(self, problem: MPCProblem) -> np.ndarray:

@@ -830,3 +830,24 @@ int latstab_unconstrained(int nu, int nc, const double *Hvv, const double *g, co
     }
     return feasible ? 0 : 1;
 }
+
+/* Plan states of decisions U: X_0 = x0, X_{k+1} = A_k X_k + B_k U_k + aff_k (k < N).
+ * A is N blocks n x n (or one block when ltv == 0), B likewise n x m, aff N x n, U N x m,
+ * X (N+1) x n.  The same recursion as MPCProblem.simulate, in one call. */
+int latstab_rollout(int N, int n, int m, int ltv, const double *A, const double *B, const double *aff,
+                    const double *x0, const double *U, double *X) {
+    size_t nn = (size_t)n * n, nm = (size_t)n * m;
+    memcpy(X, x0, sizeof(double) * n);
+    for (int k = 0; k < N; ++k) {
+        const double *Ak = A + (ltv ? k * nn : 0), *Bk = B + (ltv ? k * nm : 0);
+        const double *xk = X + (size_t)k * n, *uk = U + (size_t)k * m;
+        double *xn = X + (size_t)(k + 1) * n;
+        for (int i = 0; i < n; ++i) {
+            double acc = aff[(size_t)k * n + i];
+            for (int j = 0; j < n; ++j) acc += Ak[(size_t)i * n + j] * xk[j];
+            for (int j = 0; j < m; ++j) acc += Bk[(size_t)i * m + j] * uk[j];
+            xn[i] = acc;
+        }
+    }
+    return 0;
+}

@@ -47,6 +47,7 @@ _ZOH = None
 _STAGE = None
 _DUAL = None
 _UNC = None
+_ROLLOUT = None
 _TRIED = False
 #: why the kernel is or is not in use (for ``latstab bench`` and error reports)
 status = "not loaded yet"
@@ -57,7 +58,7 @@ def _build(target: Path) -> None:
 
 
 def _load():
-    global _LIB, _ZOH, _STAGE, _DUAL, _UNC, _TRIED, status
+    global _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _TRIED, status
     _TRIED = True
     if os.environ.get(ENV_SWITCH, "1") == "0":
         status = f"disabled by {ENV_SWITCH}=0"
@@ -86,7 +87,10 @@ def _load():
     c = lib.latstab_unconstrained
     c.restype = ctypes.c_int
     c.argtypes = [ctypes.c_int] * 2 + [ctypes.c_void_p] * 7 + [ctypes.c_double] + [ctypes.c_void_p] * 5
-    _LIB, _ZOH, _STAGE, _DUAL, _UNC = fn, z, s, q, c
+    ro = lib.latstab_rollout
+    ro.restype = ctypes.c_int
+    ro.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 6
+    _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT = fn, z, s, q, c, ro
     status = f"compiled ({target})"
     return fn
 
@@ -112,6 +116,26 @@ def zoh(A, dt: float):
     if _ZOH(n, A.ctypes.data, float(dt), out.ctypes.data, out.ctypes.data + 8 * n * n) != 0:
         raise ValueError(f"ZOH discretization failed (dt = {dt!r}, A finite: {bool(np.all(np.isfinite(A)))})")
     return out[0], out[1]
+
+
+def rollout(problem, u: np.ndarray) -> np.ndarray:
+    """The plan's states (N+1, n) under decisions u (N, m): :meth:`vehicle.problem.MPCProblem.simulate`
+    in one compiled call (which it falls back to without the kernel)."""
+    if not (enabled and available()):
+        return problem.simulate(u)
+    N, n, m = problem.N, problem.n, problem.m
+    lti = problem.A.strides[0] == 0 and problem.B.strides[0] == 0       # one block repeated (read-only views)
+    A = np.ascontiguousarray(problem.A[0] if lti else problem.A, dtype=float)
+    B = np.ascontiguousarray(problem.B[0] if lti else problem.B, dtype=float)
+    aff = np.ascontiguousarray(problem.affine(), dtype=float)
+    x0 = np.ascontiguousarray(problem.x0, dtype=float)
+    U = np.ascontiguousarray(u, dtype=float)
+    if U.shape != (N, m):
+        raise ValueError(f"decisions must have shape ({N}, {m}), got {U.shape}")
+    X = np.empty((N + 1, n))
+    _ROLLOUT(N, n, m, 0 if lti else 1, A.ctypes.data, B.ctypes.data, aff.ctypes.data, x0.ctypes.data,
+             U.ctypes.data, X.ctypes.data)
+    return X
 
 
 def condense_lti(N, n, m, c, addresses_in, addresses_out) -> None:

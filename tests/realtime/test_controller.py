@@ -1,4 +1,7 @@
 """The realtime controller: infeasible problems, backend agreement, budgets and fallback."""
+import dataclasses
+import time
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
@@ -104,9 +107,30 @@ def test_iteration_budget_falls_back_to_shifted_plan(capfd):
 
 def test_step_reports_timing_and_iterations():
     p, s, x = _dallara_case()
-    res = RealtimeMPC(p, s).step(x, np.zeros(8), np.zeros(6))
-    assert res.iterations > 0 and 0 < res.solve_time <= res.step_time
-    assert set(res.timings) == {"build", "condense", "solve"}
+    mpc = RealtimeMPC(p, s)
+    t0 = time.perf_counter()
+    res = mpc.step(x, np.zeros(8), np.zeros(6))
+    outside = time.perf_counter() - t0
+    assert res.iterations > 0 and 0 < res.solve_time <= res.step_time <= outside
+    assert set(res.timings) == {"build", "condense", "solve", "finish"}
+    assert sum(res.timings.values()) == pytest.approx(res.step_time, rel=1e-9)
+
+
+@pytest.mark.parametrize("lin", ["paper", "trajectory"])
+def test_plan_states_and_cost_are_the_problems_own(lin):
+    """The plan's states (one compiled rollout) and its cost (the QP objective at an optimum) equal
+    the problem's stage-by-stage simulation and its cost as a direct sum, on LTI and LTV steps."""
+    p, s, x = _dallara_case()
+    s = dataclasses.replace(s, linearization=lin)
+    mpc = RealtimeMPC(p, s)
+    W = np.zeros(8)
+    for k in range(3):
+        res = mpc.step(x, W, np.zeros(6))
+        X = res.problem.simulate(res.plan_u)
+        np.testing.assert_allclose(res.plan_x, X, rtol=1e-12, atol=1e-12)
+        assert res.cost == pytest.approx(res.problem.cost(res.plan_u, X), rel=1e-9, abs=1e-9)
+        W = res.command
+    assert res.problem.info["time_invariant"] == (lin == "paper")
 
 
 def test_bad_settings_are_refused():
