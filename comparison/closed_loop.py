@@ -88,6 +88,17 @@ class ReferenceGenerator:
             return (1 - w) * xa + w * xb, (1 - w) * aa + w * ab
         return self._trim_exact(kappa, bank)
 
+    def _trim_grid(self, kappa: np.ndarray, bank: float) -> np.ndarray:
+        """:meth:`_trim_ref`'s references (N, 6) for a horizon's curvatures on one bank, interpolated
+        on the same grid in one pass."""
+        pos = kappa / self.KAPPA_STEP
+        i = np.floor(pos)
+        w = (pos - i)[:, None]
+        table = {j: self._trim_exact(j * self.KAPPA_STEP, bank)[0] for j in set(i.astype(int).tolist()) | set((i + 1).astype(int).tolist())}
+        lo = np.array([table[j] for j in i.astype(int).tolist()])
+        hi = np.array([table[j + 1] for j in i.astype(int).tolist()])
+        return (1 - w) * lo + w * hi
+
     def _trim_exact(self, kappa: float, bank: float) -> tuple[np.ndarray, float]:
         key = (kappa, bank)
         hit = self._refs.get(key)
@@ -124,11 +135,14 @@ class ReferenceGenerator:
             track, N, dt = ref["track"], sc.settings.N, sc.dt
             s, e_y, e_psi = track.project(state["x"], state["y"], state["psi"], self.s)
             self.s = s
-            stages = [s + u * dt * (k + 1) for k in range(N)]
-            kappa = np.array([track.curvature(sk) for sk in stages])
+            stages = s + u * dt * np.arange(1, N + 1)
             bank = track.bank(s)
-            refs = [self._trim_ref(kap, track.bank(sk)) for kap, sk in zip(kappa, stages)]
-            x_ref = np.array([r[0] for r in refs])
+            if hasattr(track, "curvatures") and track.continuous:    # one bank along the line
+                kappa = track.curvatures(stages)
+                x_ref = self._trim_grid(kappa, bank)
+            else:
+                kappa = np.array([track.curvature(sk) for sk in stages])
+                x_ref = np.array([self._trim_ref(kap, track.bank(sk))[0] for kap, sk in zip(kappa, stages)])
             target = self._next_checkpoint(state["x"]) if ref["kind"] == "checkpoints" else None
             return {"x_ref": x_ref, "r_d": u * track.curvature(s), "y_ref": state["y"] - e_y,
                     "psi_ref": state["psi"] - e_psi, "e_y": e_y, "target": target, "bank": bank,

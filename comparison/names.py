@@ -8,4 +8,5 @@
 CONTROLLERS = ("realtime", "realtime-trajectory", "realtime-qpoases", "realtime-osqp-only", "cftoc", "nmpc")
 
 #: Plant kinds by name (:func:`comparison.plants.make_plant`); a user's plant is ``module:attr``.
-PLANTS = ("latstab", "commonroad-mb", "commonroad-std", "commonroad-st")
+#: ``latstab-python`` is latstab's plant integrated in Python floats: the oracle of its compiled engine.
+PLANTS = ("latstab", "latstab-python", "commonroad-mb", "commonroad-std", "commonroad-st")

@@ -330,7 +330,7 @@ def apply_params(params: dict, sc=None):
         plant_scale.update(C_alpha_f=plant_scale["C_alpha"], C_alpha_r=plant_scale["C_alpha"])
     plant = sc.vehicle.replace(**{k: getattr(sc.vehicle, k) * f for k, f in plant_scale.items()}) \
         if plant_scale else None
-    if params.get("plant") not in (None, "latstab") or sc.plant.get("kind") != "latstab":
+    if params.get("plant") not in (None, "latstab", "latstab-python") or sc.plant.get("kind") != "latstab":
         kind = params.get("plant") or sc.plant.get("kind")
         if plant_scale:
             raise ValueError(f"model_error: changes the latstab plant's vehicle; the plant here is {kind}")

@@ -282,6 +282,10 @@ def parse_plant(table, path, where: str = "plant") -> dict:
     if not isinstance(kind, str):
         raise ScenarioFileError(path, f"{where}.kind", f"must be a string, got {kind!r}")
     out = {"kind": kind}
+    if kind == "latstab-python":          # the latstab plant on Python floats (the compiled engine's oracle)
+        if "engine" in table:
+            raise ScenarioFileError(path, f"{where}.engine", "kind 'latstab-python' already sets the engine")
+        kind, out = "latstab", {"kind": "latstab", "engine": "python"}
     if ":" in kind:
         module, _, attr = kind.partition(":")
         if not (module and attr and all(part.isidentifier() for part in module.split(".") + attr.split("."))):
@@ -296,7 +300,7 @@ def parse_plant(table, path, where: str = "plant") -> dict:
     elif kind in COMMONROAD_KINDS:
         allowed = _PLANT_OPTIONS["commonroad"]
     else:
-        raise ScenarioFileError(path, f"{where}.kind", f"must be latstab, {', '.join(COMMONROAD_KINDS)} or a user's "
+        raise ScenarioFileError(path, f"{where}.kind", f"must be latstab, latstab-python, {', '.join(COMMONROAD_KINDS)} or a user's "
                                                        f"'module:attr', got {kind!r}")
     for key, value in table.items():
         if key not in allowed:

@@ -170,6 +170,10 @@ class CheckpointPath:
         """kappa(s) [1/m] (positive turns left)."""
         return float(np.interp(s, self._s, self._kappa))
 
+    def curvatures(self, s: np.ndarray) -> np.ndarray:
+        """kappa [1/m] at each arc length of ``s`` (one interpolation for a horizon's stages)."""
+        return np.interp(s, self._s, self._kappa)
+
     def bank(self, s: float) -> float:
         """Road bank [rad] (constant along this line)."""
         return self._bank

@@ -1,0 +1,113 @@
+"""The compiled plant and the whole realtime step, measured as a user meets them.
+
+1. Closed loops of ``ev_torque_vectoring_limit`` and ``dallara_overtake_nominal`` on latstab's plant
+   with the Python-float engine and the compiled one, alternating, after one warm-up run of each
+   (compiling and the trim cache are set-up costs, reported apart): wall time per run.
+2. The ``ci`` sweep (24 closed loops) on each engine: runs per minute, same scheduler and workers.
+3. The whole ``RealtimeMPC.step()`` call, timed around the call in those closed loops (compiled
+   plant): median, p99 and max [ms].
+
+    python bench/bench_compiled.py [--repeats 3] [--skip-sweep]
+"""
+import argparse
+import os
+import tempfile
+import time
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import numpy as np  # noqa: E402
+
+SCENARIOS = ("ev_torque_vectoring_limit", "dallara_overtake_nominal")
+ENGINES = ("latstab-python", "latstab")
+
+
+def closed_loops(repeats: int) -> list:
+    from comparison.closed_loop import run_closed_loop
+    from vehicle.scenarios import load_scenario
+    rows = []
+    for name in SCENARIOS:
+        sc = load_scenario(name)
+        setup = {}
+        for plant in ENGINES:
+            t0 = time.perf_counter()
+            run_closed_loop(sc, plant=plant)
+            setup[plant] = time.perf_counter() - t0
+        walls = {plant: [] for plant in ENGINES}
+        for _ in range(repeats):
+            for plant in ENGINES:
+                t0 = time.perf_counter()
+                run_closed_loop(sc, plant=plant)
+                walls[plant].append(time.perf_counter() - t0)
+        py, c = np.median(walls["latstab-python"]), np.median(walls["latstab"])
+        rows.append({"scenario": name, "steps": sc.steps, "python_s": py, "compiled_s": c, "ratio": py / c,
+                     "first_run_python_s": setup["latstab-python"], "first_run_compiled_s": setup["latstab"]})
+    return rows
+
+
+def sweep_rates() -> dict:
+    from comparison.sweep import load_sweep, run_sweep
+    from importlib import resources
+    path = str(resources.files("latstab_data") / "sweeps" / "ci.toml")
+    out = {}
+    for plant in ENGINES + ENGINES:          # twice each, alternating; the second pass is reported
+        spec = load_sweep(path, plant=plant)
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            counts = run_sweep(spec, tmp, scheduler="processes", workers=2)
+            wall = time.perf_counter() - t0
+        out[plant] = {"runs": counts["ran"], "wall_s": wall, "runs_per_min": 60 * counts["ran"] / wall,
+                      "errors": counts["errors"]}
+    return out
+
+
+def step_calls() -> list:
+    from comparison.closed_loop import run_closed_loop
+    from comparison.controllers import make_controller
+    from vehicle.scenarios import load_scenario
+    rows = []
+    for name in SCENARIOS:
+        sc = load_scenario(name)
+        for rep in range(2):                 # the second loop is reported: the first fills caches
+            ctrl = make_controller("realtime", sc)
+            mpc, calls = ctrl.mpc, []
+            inner = mpc.step
+
+            def timed(*a, _inner=inner, **k):
+                t0 = time.perf_counter()
+                r = _inner(*a, **k)
+                calls.append((time.perf_counter() - t0, r.step_time))
+                return r
+            mpc.step = timed
+            run_closed_loop(sc, ctrl)
+        c = np.array(calls[1:]) * 1e3         # the first call sets the solver up
+        rows.append({"scenario": name, "N": sc.settings.N, "calls": len(c), "p50_ms": np.median(c[:, 0]),
+                     "p99_ms": np.percentile(c[:, 0], 99), "max_ms": c[:, 0].max(),
+                     "step_time_p50_ms": np.median(c[:, 1])})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-sweep", action="store_true")
+    args = ap.parse_args()
+    import pandas as pd
+    from comparison.bench_realtime import machine
+    print(machine())
+    print("\nclosed loops, latstab plant: Python floats vs compiled (median of", args.repeats, "runs)")
+    print(pd.DataFrame(closed_loops(args.repeats)).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+    if not args.skip_sweep:
+        r = sweep_rates()
+        print("\nci sweep (24 runs, 2 process workers):")
+        for plant, v in r.items():
+            print(f"  {plant:15s} {v['runs']} runs in {v['wall_s']:.1f} s: {v['runs_per_min']:.0f} runs/min "
+                  f"({v['errors']} errors)")
+        print(f"  ratio {r['latstab']['runs_per_min'] / r['latstab-python']['runs_per_min']:.2f}x")
+    print("\nwhole RealtimeMPC.step() call in closed loop (compiled plant):")
+    print(pd.DataFrame(step_calls()).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+
+
+if __name__ == "__main__":
+    main()
