@@ -188,9 +188,10 @@ class RealtimeMPC:
         X = kernel.rollout(problem, u_plan)          # once per step: slack, plan and cost all use it
         fallback = "fallback" in flags
         slack = sol.slack if not fallback else problem.violation(X[1:])
-        scale = np.maximum(np.maximum(np.abs(problem.h_lb), np.abs(problem.h_ub)), 1e-12)
-        if slack.size and np.max(slack / scale) > SLACK_FLAG:
-            flags.append("slack")
+        if slack.size and slack.max() > 0.0:
+            scale = np.maximum(np.maximum(np.abs(problem.h_lb), np.abs(problem.h_ub)), 1e-12)
+            if np.max(slack / scale) > SLACK_FLAG:
+                flags.append("slack")
         increment = problem.G @ problem.increments(u_plan[:1])[0]
         if self.estimator is not None:
             self.estimator.applied(problem, u_plan[0])

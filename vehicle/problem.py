@@ -774,25 +774,34 @@ def _check_state(names: tuple, x: np.ndarray) -> None:
 def clip_command(p: VehicleParams, W: np.ndarray) -> np.ndarray:
     """A command within the actuators' limits (steer +-delta_max, torque Q_min..Q_max): a solver's
     answer meets its bounds to its tolerance only, and no actuator goes past its own."""
-    out = np.array(W, float)
-    out[1::2] = np.clip(out[1::2], -p.delta_max, p.delta_max)
-    out[0::2] = np.clip(out[0::2], p.Q_min, p.Q_max)
+    lo, hi, _, _ = _actuator_limits(p)
+    return np.minimum(np.maximum(np.asarray(W, float), lo), hi)
+
+
+@lru_cache(maxsize=64)
+def _actuator_limits(p: VehicleParams):
+    """(lo, hi, lo with tolerance, hi with tolerance) in ACTUATORS order (read-only)."""
+    tol_s = 1e-6 * p.delta_max
+    tol_q = 1e-6 * max(1.0, abs(p.Q_max), abs(p.Q_min))
+    lo, hi = np.tile([p.Q_min, -p.delta_max], 4), np.tile([p.Q_max, p.delta_max], 4)
+    tol = np.tile([tol_q, tol_s], 4)
+    out = (lo, hi, lo - tol, hi + tol)
+    for a in out:
+        a.setflags(write=False)
     return out
 
 
 def _check_actuation(p: VehicleParams, W0: np.ndarray) -> None:
     """W0 (the actuation applied) within the vehicle's actuator limits; a command beyond them would be
     held over the horizon and passed on (a steer of 1e30 rad is no car's)."""
-    steer, torque = W0[1::2], W0[0::2]
-    tol_s = 1e-6 * p.delta_max
-    tol_q = 1e-6 * max(1.0, abs(p.Q_max), abs(p.Q_min))
-    if np.abs(steer).max() <= p.delta_max + tol_s and p.Q_min - tol_q <= torque.min() \
-            and torque.max() <= p.Q_max + tol_q:
+    _, _, lo, hi = _actuator_limits(p)
+    if (W0 >= lo).all() and (W0 <= hi).all():
         return
+    steer, torque = W0[1::2], W0[0::2]
     for i, w in enumerate(WHEELS):
-        if abs(steer[i]) > p.delta_max + tol_s:
+        if not abs(steer[i]) <= hi[2 * i + 1]:
             raise ValueError(f"W0 steer_{w} = {steer[i]:.6g} rad is beyond the vehicle's delta_max = {p.delta_max} rad")
-        if not p.Q_min - tol_q <= torque[i] <= p.Q_max + tol_q:
+        if not lo[2 * i] <= torque[i] <= hi[2 * i]:
             raise ValueError(f"W0 torque_{w} = {torque[i]:.6g} N m is outside [Q_min, Q_max] = "
                              f"[{p.Q_min}, {p.Q_max}] N m")
 
