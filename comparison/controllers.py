@@ -60,7 +60,7 @@ class ControlStep:
     flags: tuple = ()
     message: str = ""
     #: how the realtime QP was solved (``unconstrained``, ``dual``, ``active-set``, ``hard``, ``soft``,
-    #: ``rescue``, ``fallback``; see realtime.backends.OSQPBackend); empty for the reference controllers
+    #: ``rescue``, ``fallback``; see realtime.chain.SolveChain); empty for the reference controllers
     phase: str = ""
     #: offset-free estimate (lateral [m/s^2], yaw [rad/s^2] acceleration), or None
     disturbance: np.ndarray = None

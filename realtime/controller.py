@@ -6,7 +6,7 @@ One control step: linearize the vehicle at the measured state (and, in
 trajectory mode, along the previous plan), build the problem
 (:func:`vehicle.problem.build_problem`, its first stage by the compiled
 :func:`realtime.kernel.stage`), condense it, and solve it: by the exact methods
-of :class:`realtime.backends.OSQPBackend` where they succeed, else by the
+of :class:`realtime.chain.SolveChain` where they succeed, else by the
 persistent OSQP solver, its values updated and warm-started from the shifted
 previous solution (built only then).
 The applied command is W0 + U_0 (MODEL_NOTES 4).  When the solver does not
@@ -54,7 +54,7 @@ class StepResult:
     flags : tuple of str
         ``slack`` (a state constraint had to be violated), ``inaccurate``,
         ``fallback`` (shifted previous plan applied), ``rescued`` (OSQP missed its
-        tolerance and the rescue backend solved the QP; see :class:`realtime.backends.OSQPBackend`).
+        tolerance and the rescue backend solved the QP; see :class:`realtime.chain.SolveChain`).
     iterations : int
     solve_time : float
         Solver time [s].

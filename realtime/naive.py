@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from .backends import silenced_stdout
+from .osqp_solver import silenced_stdout
 
 
 def solve_naive(problem) -> tuple[np.ndarray, dict]:

@@ -480,11 +480,3 @@ def _riccati_iteration(A, B, Q, R, iters: int = 5000, tol: float = 1e-12) -> np.
             return Xn
         X = Xn
     return X
-
-
-def solve_problem(problem, backend: str = "osqp", prestabilize: bool = True, **options) -> QPSolution:
-    """Condense and solve one problem with a fresh backend (for cross-checks)."""
-    from .backends import make_backend
-    solver = make_backend(backend, **options)
-    K = stabilizing_gain(problem) if prestabilize else None
-    return solver.solve(build_qp(problem, K=K))

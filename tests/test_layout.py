@@ -40,3 +40,37 @@ def test_casadi_only_through_the_ops_seam():
     top = [n for n in ast.parse(ops_src).body if isinstance(n, (ast.Import, ast.ImportFrom))]
     assert not any("casadi" in ast.dump(n) for n in top)
     assert "nlpsol" not in ops_src and "qpsol" not in ops_src      # an expression engine, never an optimizer
+
+
+@pytest.mark.parametrize("package", ["vehicle", "realtime", "reference", "comparison"])
+def test_no_import_circle_within_a_package(package):
+    """Modules of a package import each other without a circle, lazy (in-function) imports included."""
+    edges = {}
+    for path in (ROOT / package).rglob("*.py"):
+        mod = ".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+        deps = set()
+        base = mod.split(".") if path.name == "__init__.py" else mod.split(".")[:-1]
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                parent = base[:len(base) - node.level + 1]
+                target = ".".join(parent + ([node.module] if node.module else []))
+                names = [target] if node.module else [f"{target}.{a.name}" for a in node.names]
+                deps |= set(names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith(package + "."):
+                deps.add(node.module)
+        edges[mod] = {d for d in deps if d != mod}
+    known = set(edges)
+    graph = {m: {d for d in ds if d in known and d != package} for m, ds in edges.items() if m != package}
+    state = {}
+
+    def visit(m, trail):
+        if state.get(m) == 1:
+            raise AssertionError(f"import circle: {' -> '.join(trail + [m])}")
+        if state.get(m) == 2:
+            return
+        state[m] = 1
+        for d in sorted(graph.get(m, ())):
+            visit(d, trail + [m])
+        state[m] = 2
+    for m in sorted(graph):
+        visit(m, [])

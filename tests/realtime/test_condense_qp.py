@@ -5,7 +5,8 @@ from scipy.linalg import solve_discrete_are
 
 import vehicle as V
 from realtime.condense import condense
-from realtime.qp import build_qp, solve_problem, stabilizing_gain, to_decisions, unpack
+from realtime.backends import solve_problem
+from realtime.qp import build_qp, stabilizing_gain, to_decisions, unpack
 from tests.tolerances import TOL
 from vehicle.problem import build_problem, paper_settings
 

@@ -9,7 +9,7 @@ from scipy.optimize import linprog
 import vehicle as V
 from realtime import BACKENDS, RealtimeMPC
 from realtime.condense import condense
-from realtime.qp import solve_problem
+from realtime.backends import solve_problem
 from vehicle.problem import build_problem, paper_settings
 
 
@@ -74,9 +74,9 @@ def test_all_backends_agree_on_first_input(case):
     sols = {b: solve_problem(prob, b, **({"eps_abs": 1e-9, "eps_rel": 1e-9} if b == "osqp" else {"tol": 1e-9}))
             for b in BACKENDS}
     # the osqp backend answers from its exact methods where they succeed; OSQP itself is checked too
-    from realtime.backends import OSQPBackend
+    from realtime.chain import SolveChain
     from realtime.qp import build_qp, stabilizing_gain
-    alone = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9).only_osqp().solve(build_qp(prob, K=stabilizing_gain(prob)))
+    alone = SolveChain(eps_abs=1e-9, eps_rel=1e-9).only_osqp().solve(build_qp(prob, K=stabilizing_gain(prob)))
     assert alone.phase in ("hard", "soft")
     sols["OSQP alone"] = alone
     span = prob.u_ub - prob.u_lb
@@ -95,7 +95,7 @@ def test_iteration_budget_falls_back_to_shifted_plan(capfd):
     assert first.status == "optimal"
     mpc.backend.update_settings(max_iter=1)
     # the exact shortcuts (unconstrained optimum, previous active set) would solve it without OSQP
-    mpc.backend.unconstrained_first = mpc.backend.active_set_guess = False
+    mpc.backend.skip = frozenset({"unconstrained", "active-set"})
     second = mpc.step(x, first.command, np.zeros(6))
     assert second.status == "max_iter" and "fallback" in second.flags
     # the fallback applies the previous plan's second move
@@ -156,13 +156,13 @@ def _active_yaw_problem(**changes):
 
 
 def test_hard_first_point_is_the_full_qps_optimum():
-    from realtime.backends import OSQPBackend
+    from realtime.chain import SolveChain
     from realtime.qp import build_qp, stabilizing_gain
     prob = _active_yaw_problem()
     qp = build_qp(prob, K=stabilizing_gain(prob))
     # OSQP's own attempts: the compiled dual active set (tested below) would solve it first
-    hard = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, rescue=None, dual_active_set=False).solve(qp)
-    full = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_first=False, rescue=None, dual_active_set=False).solve(qp)
+    hard = SolveChain(eps_abs=1e-9, eps_rel=1e-9, skip=("rescue", "dual")).solve(qp)
+    full = SolveChain(eps_abs=1e-9, eps_rel=1e-9, skip=("hard", "rescue", "dual")).solve(qp)
     oracle = solve_problem(prob, "casadi-qpoases", tol=1e-10)      # active set, another solver
     assert hard.phase == "hard" and full.phase == "soft"
     # a state constraint is active (non-zero multiplier) yet below its price: no slack pays
@@ -178,12 +178,12 @@ def test_hard_first_point_is_the_full_qps_optimum():
 
 
 def test_hard_point_is_refused_when_violating_pays():
-    from realtime.backends import OSQPBackend
+    from realtime.chain import SolveChain
     from realtime.qp import build_qp, stabilizing_gain
     # feasible, but at this price violating the yaw bound beats tracking less
     prob = _active_yaw_problem(slack_penalty=1e-2, slack_quadratic=0.0)
     qp = build_qp(prob, K=stabilizing_gain(prob))
-    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, rescue=None, dual_active_set=False)
+    backend = SolveChain(eps_abs=1e-9, eps_rel=1e-9, skip=("rescue", "dual"))
     sol = backend.solve(qp)
     assert backend.last_hard[0] == "optimal" and sol.phase == "soft" and sol.status == "optimal"
     oracle = solve_problem(prob, "casadi-qpoases", tol=1e-10)
@@ -193,14 +193,14 @@ def test_hard_point_is_refused_when_violating_pays():
 
 
 def test_full_qp_goes_first_while_plans_need_slack():
-    from realtime.backends import OSQPBackend
+    from realtime.chain import SolveChain
     from realtime.qp import build_qp, stabilizing_gain
     p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)          # infeasible: slack needed
     bad = build_problem(p, s, x, np.zeros(8), np.zeros(6))
     good = _active_yaw_problem()
-    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=5000, rescue=None,   # the policy, not the budget
-                          active_set_guess=False,         # (the previous active set would solve the repeats)
-                          dual_active_set=False)
+    backend = SolveChain(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=5000,   # the policy, not the budget
+                        # (the previous active set would solve the repeats)
+                        skip=("rescue", "active-set", "dual"))
     qp_bad, qp_good = (build_qp(pr, K=stabilizing_gain(pr)) for pr in (bad, good))
     first = backend.solve(qp_bad)
     assert backend.last_hard[0] == "infeasible" and first.phase == "soft" and first.slack.max() > 0.05
@@ -221,41 +221,43 @@ def test_time_budget_covers_both_attempts_and_falls_back():
 
 
 def test_near_tolerance_check_accepts_an_optimum_and_refuses_a_perturbed_point():
-    from realtime.backends import OSQPBackend
+    from realtime.chain import SolveChain
+    from realtime.osqp_solver import OSQPSolver
     from realtime.qp import build_qp, stabilizing_gain
     p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)          # slack active: every row type in play
     prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
     qp = build_qp(prob, K=stabilizing_gain(prob))
-    full = OSQPBackend(eps_abs=1e-10, eps_rel=1e-10, hard_first=False, rescue=None, dual_active_set=False).solve(qp)
+    full = SolveChain(eps_abs=1e-10, eps_rel=1e-10, skip=("hard", "rescue", "dual")).solve(qp)
     assert full.status == "optimal"
-    check = OSQPBackend(eps_abs=1e-6, eps_rel=1e-6)
-    assert check._near_tolerance(qp, full.z, full.y)
+    check = OSQPSolver(eps_abs=1e-6, eps_rel=1e-6, max_iter=100, time_limit=None)
+    assert check.near_tolerance(qp, full.z, full.y)
     z = full.z.copy()
     z[0] += 1e-2                                                 # a visibly wrong first move
-    assert not check._near_tolerance(qp, z, full.y)
+    assert not check.near_tolerance(qp, z, full.y)
 
 
 def test_rescue_solves_the_full_qp_osqp_misses_and_respects_the_budget():
-    from realtime.backends import CasadiConicBackend, OSQPBackend
+    from realtime.chain import SolveChain
+    from realtime.conic import CasadiConicBackend
     from realtime.qp import build_qp, stabilizing_gain
     p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)          # infeasible: the full QP decides
     prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
     qp = build_qp(prob, K=stabilizing_gain(prob))
     exact = CasadiConicBackend("qpoases").solve(qp)
     # two OSQP iterations on the full QP cannot reach 1e-9: the rescue takes over
-    backend = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=2, rescue_after=2, active_set_guess=False,
-                          dual_active_set=False)
+    backend = SolveChain(eps_abs=1e-9, eps_rel=1e-9, hard_max_iter=2, rescue_after=2,
+                        skip=("active-set", "dual"))
     sol = backend.solve(qp)
     assert sol.phase == "rescue" and sol.status == "optimal"
     assert np.allclose(sol.u, exact.u, atol=1e-9) and sol.slack.max() > 0.05
     assert backend.solve(qp).phase == "rescue"                   # first while plans need slack
     # a budget at or below rescue_after is the caller's: no rescue, the failure is reported
-    tight = OSQPBackend(eps_abs=1e-9, eps_rel=1e-9, max_iter=2, rescue_after=2, dual_active_set=False)
+    tight = SolveChain(eps_abs=1e-9, eps_rel=1e-9, max_iter=2, rescue_after=2, skip=("dual",))
     assert tight.solve(qp).status == "max_iter"
     # and the controller flags a rescued step
     mpc = RealtimeMPC(p, s, tol=1e-9)
     mpc.backend.rescue_after = mpc.backend.hard_max_iter = 2
-    mpc.backend.active_set_guess = mpc.backend.dual_active_set = False
+    mpc.backend.skip = frozenset({"active-set", "dual"})
     mpc.backend.settings["max_iter"] = 10000
     res = mpc.step(x, np.zeros(8), np.zeros(6))
     assert "rescued" in res.flags and "slack" in res.flags and res.status == "optimal"
@@ -264,7 +266,7 @@ def test_rescue_solves_the_full_qp_osqp_misses_and_respects_the_budget():
 @pytest.mark.parametrize("case", ["active", "infeasible"])
 def test_active_set_guess_is_exact_or_refused(case):
     from realtime import activeset
-    from realtime.backends import CasadiConicBackend
+    from realtime.conic import CasadiConicBackend
     from realtime.qp import build_qp, stabilizing_gain
     if case == "active":
         prob = _active_yaw_problem()                                # yaw-rate rows held at the bound
@@ -319,3 +321,16 @@ def test_compiled_and_numpy_paths_drive_the_same_closed_loop():
         runs[enabled] = np.array(cmds)
     # the kernel (condensing + ZOH) and numpy/scipy give the same steering to solver accuracy
     assert np.allclose(runs[True], runs[False], atol=1e-7)
+
+
+def test_solve_chain_refuses_an_unknown_phase_and_only_osqp_keeps_osqp():
+    from realtime.chain import SKIPPABLE, SolveChain
+    with pytest.raises(ValueError, match="unknown phase"):
+        SolveChain(skip=("dual-active-set",))
+    chain = SolveChain().only_osqp()
+    assert chain.skip == frozenset(SKIPPABLE) - {"hard"}
+    p, s, x = _dallara_case(r0=0.1)
+    prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+    from realtime.qp import build_qp, stabilizing_gain
+    sol = chain.solve(build_qp(prob, K=stabilizing_gain(prob)))
+    assert sol.phase in ("hard", "soft") and chain.last_dual is None

@@ -9,7 +9,8 @@ from hypothesis import given, settings, strategies as st
 
 from realtime import kernel
 from realtime.activeset import hessian_factor
-from realtime.backends import CasadiConicBackend, OSQPBackend
+from realtime.chain import SolveChain
+from realtime.conic import CasadiConicBackend
 from realtime.qp import CondensedQP, build_qp, stabilizing_gain, structure
 from tests.realtime.test_controller import _active_yaw_problem, _dallara_case
 from tests.tolerances import TOL
@@ -84,7 +85,7 @@ def test_backend_takes_the_dual_path_on_mpc_qps(case):
         prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
     qp = build_qp(prob, K=stabilizing_gain(prob))
     oracle = CasadiConicBackend("qpoases", tol=1e-12).solve(qp)
-    backend = OSQPBackend()
+    backend = SolveChain()
     sol = backend.solve(qp)
     assert sol.phase == "dual" and sol.status == "optimal"
     assert backend.last_dual[-1][0] == 0

@@ -113,7 +113,7 @@ def test_nmpc_reports_failure_status():
 
 def test_cftoc_agrees_with_qp_when_constraints_cannot_be_met():
     """Slack in use: both formulations carry the same L1 + quadratic slack price."""
-    from realtime.qp import solve_problem
+    from realtime.backends import solve_problem
     p = V.load_vehicle("dallara_av21")
     s = paper_settings(p, path_model=True)
     x = V.Plant(p, V.make_tire(p)).state_vector(u=50.0, y=0.5, r=0.5)   # r far above mu g / u
