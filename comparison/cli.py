@@ -95,8 +95,10 @@ def build_parser() -> argparse.ArgumentParser:
     rf = bsub.add_parser(
         "reference", help="per-step CFTOC and NMPC re-solve times in closed loop vs rebuilding the model",
         description="Closed loops driven by the persistent CFTOC and NMPC (Ipopt each step), beside a "
-                    "CFTOC rebuilt from scratch each step.")
+                    "CFTOC rebuilt from scratch each step; then, per Ipopt route (casadi, cyipopt), the same "
+                    "NLPs solved again by casadi.nlpsol('ipopt') from the same starts, in the same run.")
     rf.add_argument("--scenario", default="dallara_overtake_nominal", help="scenario")
+    rf.add_argument("--skip-nlpsol", action="store_true", help="leave out the comparison with casadi.nlpsol")
     rf.add_argument("--steps", type=V.steps, default=60, help="closed-loop steps per controller")
     rf.add_argument("--rebuild-steps", type=V.integer(1, 10000), default=10, help="steps of the rebuild-every-step variant")
     rf.add_argument("--out", default=None, help="write the table as CSV")

@@ -141,13 +141,16 @@ class CFTOC:
         EV's CFTOC a start from the previous (shifted-by-nothing) optimum,
         which sits on its active bounds, took Ipopt 70-200 iterations where a
         cold start takes 16-20 (measured in the cross-check).
+    route : str, optional
+        How Ipopt is reached (:data:`reference.ipopt_bridge.ROUTES`; default the bridge's).
     """
 
     #: The CFTOC is a QP: Ipopt need not re-evaluate its derivatives (about 15 % faster).
     QP_OPTIONS = {"hessian_constant": "yes", "jac_c_constant": "yes", "jac_d_constant": "yes"}
 
-    def __init__(self, options: dict | None = None, warm_start: bool = False):
+    def __init__(self, options: dict | None = None, warm_start: bool = False, route: str | None = None):
         self.options, self.warm_start = {**self.QP_OPTIONS, **(options or {})}, warm_start
+        self.route = route          # the Ipopt route (reference.ipopt_bridge.ROUTES; None: the default)
         self.model = None
         self.session = None
         self._shape = None
@@ -198,7 +201,7 @@ class CFTOC:
             self.model = build_cftoc_model(*shape, problem_dense_weights=not diagonal)
             self._diagonal = diagonal
             self._shape = shape
-            self.session = IpoptSession(self.model, self.options, self.warm_start)
+            self.session = IpoptSession(self.model, self.options, self.warm_start, route=self.route)
 
     def solve(self, problem) -> ReferenceSolution:
         """Solve one MPC problem with Ipopt; the result carries Ipopt's status and message.

@@ -6,14 +6,17 @@ Model card
 mutable Params, the objective and the active constraints.  Each is translated
 to CasADi SX (:mod:`reference.casadi_walker`) and differentiated exactly:
 gradient, sparse constraint Jacobian, lower triangle of the Lagrangian
-Hessian.  :class:`CasadiIpoptProblem` implements PyNumero's
-``CyIpoptProblemInterface`` over those functions, and
-:func:`solve` hands it to PyNumero's ``CyIpoptSolver`` (cyipopt, Ipopt 3.14
-with MUMPS, from the ``cyipopt-wheels`` package): no ASL, no AMPL executable.
+Hessian.  :class:`IpoptSession` hands that NLP to a real Ipopt by one of two
+routes (:data:`ROUTES`): the Ipopt CasADi's wheel bundles, through
+``casadi.nlpsol`` on the same expressions (the default: its MUMPS build solves
+the CFTOC's linear systems about 4x faster), or the Ipopt of the
+``cyipopt-wheels`` package through cyipopt's own ``Problem``, its callbacks
+evaluating through preallocated buffers.  Either way: no ASL, no AMPL
+executable, no NL file.
 
-Persistence: the translation is done once; later solves read the current
-values of the mutable Params (or a parameter vector) and start from the
-previous primal solution.  Bounds Ipopt sees are fixed at construction, so formulations put
+Persistence: the translation and the Ipopt solver are set up once; later
+solves read the current values of the mutable Params (or a parameter vector)
+and start from the previous primal-dual solution.  Bounds Ipopt sees are fixed at construction, so formulations put
 every parameter-dependent bound into a constraint body with constant bounds;
 :class:`CompiledModel` refuses a model that does not.
 
@@ -23,14 +26,14 @@ Ipopt's own message.
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 import pyomo.environ as pyo
-from pyomo.contrib.pynumero.algorithms.solvers.cyipopt_solver import CyIpoptSolver
-from pyomo.contrib.pynumero.interfaces.cyipopt_interface import CyIpoptProblemInterface
+from vehicle.ops import CompiledFunction
 
 from .casadi_walker import CasadiWalker
 
@@ -50,6 +53,33 @@ DEFAULT_OPTIONS = {
 
 #: Ipopt ApplicationReturnStatus -> normalized status.
 _STATUS = {0: "optimal", 1: "acceptable", 2: "infeasible", -1: "iteration_limit", 6: "acceptable"}
+#: the same statuses as CasADi's nlpsol names them
+_CASADI_STATUS = {"Solve_Succeeded": "optimal", "Solved_To_Acceptable_Level": "acceptable",
+                  "Infeasible_Problem_Detected": "infeasible", "Maximum_Iterations_Exceeded": "iteration_limit",
+                  "Feasible_Point_Found": "acceptable"}
+#: Ipopt's own words for CasADi's status names (as cyipopt reports them)
+_CASADI_MESSAGE = {
+    "Solve_Succeeded": "Algorithm terminated successfully at a locally optimal point, satisfying the "
+                       "convergence tolerances",
+    "Solved_To_Acceptable_Level": "Algorithm stopped at a point that was converged, not to desired tolerances, "
+                                  "but to acceptable tolerances",
+    "Infeasible_Problem_Detected": "Algorithm converged to a point of local infeasibility. Problem may be infeasible",
+    "Maximum_Iterations_Exceeded": "Maximum number of iterations exceeded",
+    "Maximum_CpuTime_Exceeded": "Maximum CPU time exceeded",
+    "Search_Direction_Becomes_Too_Small": "Search direction becomes too small",
+    "Restoration_Failed": "Restoration phase failed, algorithm doesn't know how to proceed",
+    "Error_In_Step_Computation": "An unrecoverable error occurred while Ipopt tried to compute the search direction",
+    "Invalid_Number_Detected": "Algorithm received an invalid number (such as NaN or Inf) from the NLP",
+}
+
+#: How Ipopt is reached: ``"casadi"``, the Ipopt CasADi's wheel bundles (3.14.19, MUMPS 5.8.2), by
+#: ``casadi.nlpsol`` on the translated functions; ``"cyipopt"``, the Ipopt of ``cyipopt-wheels``
+#: (3.14.11, MUMPS 5.5.1) through cyipopt's ``Problem``.  Same NLP, same options, same iterations;
+#: the CasADi build's linear solves are about 4x faster on the CFTOC (BENCHMARKS.md), so it is the
+#: default.  ``$LATSTAB_IPOPT_ROUTE`` or the ``route`` argument picks one.
+ROUTES = ("casadi", "cyipopt")
+DEFAULT_ROUTE = "casadi"
+ROUTE_SWITCH = "LATSTAB_IPOPT_ROUTE"
 
 
 class FormulationError(ValueError):
@@ -152,6 +182,9 @@ class CompiledModel:
         self.g = ca.Function("g", [x, p], [g])
         self.jac = ca.Function("con_jac", [x, p], [J])
         self.hess = ca.Function("lag_hess", [x, p, lam, sigma], [Hl])
+        #: the NLP as CasADi expressions (x, p, f, g): what ``latstab bench reference`` hands
+        #: ``casadi.nlpsol`` to time the same NLP without this bridge
+        self.expressions = (x, p, f, g)
         self.jac_structure = tuple(np.array(a, dtype=int) for a in J.sparsity().get_triplet())
         self.hess_structure = tuple(np.array(a, dtype=int) for a in Hl.sparsity().get_triplet())
         self.n, self.m = n, g.shape[0]
@@ -175,63 +208,51 @@ class CompiledModel:
             v.set_value(float(val), skip_validation=True)
 
 
-class CasadiIpoptProblem(CyIpoptProblemInterface):
-    """PyNumero's CyIpopt problem interface over a :class:`CompiledModel`."""
+class _Callbacks:
+    """cyipopt's problem callbacks over a :class:`CompiledModel`: each CasADi function is evaluated
+    through preallocated buffers (no DM built per call), at the parameter vector ``p`` of the solve."""
 
     def __init__(self, compiled: CompiledModel):
         self.c = compiled
+        fns = (compiled.f, compiled.grad, compiled.g, compiled.jac, compiled.hess)
+        self._f, self._grad, self._g, self._jac, self._hess = (CompiledFunction(fn, "vm") for fn in fns)
         self.p = compiled.param_values()
         self.iterations = 0
-        super().__init__()
 
-    # bounds and start
-    def x_init(self):
-        return self.c.var_values()
-
-    def x_lb(self):
-        return self.c.x_lb
-
-    def x_ub(self):
-        return self.c.x_ub
-
-    def g_lb(self):
-        return self.c.g_lb
-
-    def g_ub(self):
-        return self.c.g_ub
-
-    def scaling_factors(self):
-        return None, None, None
-
-    # evaluations (p fixed during a solve)
     def objective(self, x):
-        return float(self.c.f(x, self.p))
+        return float(self._f(x, self.p)[0][0])
 
     def gradient(self, x):
-        return np.asarray(self.c.grad(x, self.p)).ravel()
+        return self._grad(x, self.p)[0]
 
     def constraints(self, x):
-        return np.asarray(self.c.g(x, self.p)).ravel()
+        return self._g(x, self.p)[0]
 
     def jacobianstructure(self):
         return self.c.jac_structure
 
     def jacobian(self, x):
-        return np.asarray(self.c.jac(x, self.p).nonzeros())
+        return self._jac(x, self.p)[0]
 
     def hessianstructure(self):
         return self.c.hess_structure
 
-    def hessian(self, x, y, obj_factor):
-        return np.asarray(self.c.hess(x, self.p, y, obj_factor).nonzeros())
+    def hessian(self, x, lagrange, obj_factor):
+        return self._hess(x, self.p, lagrange, obj_factor)[0]
 
     def intermediate(self, alg_mod, iter_count, *args):
         self.iterations = iter_count
         return True
 
 
+#: Ipopt's options for a warm start from the previous primal-dual point, and their cold values
+WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9,
+        "mu_init": 1e-9}
+COLD = {"warm_start_init_point": "no", "mu_init": 0.1}
+
+
 class IpoptSession:
-    """A persistent Ipopt solve of one compiled Pyomo model.
+    """A persistent Ipopt solve of one compiled Pyomo model, by either route of :data:`ROUTES`.
 
     Parameters
     ----------
@@ -240,45 +261,99 @@ class IpoptSession:
     options : dict, optional
         Ipopt options on top of :data:`DEFAULT_OPTIONS` (tol 1e-8, mumps).
     warm_start : bool
-        Start each solve from the previous primal-dual solution.
+        Start each solve from the previous primal-dual solution (its multipliers included).
+    route : str, optional
+        ``"casadi"`` or ``"cyipopt"`` (:data:`ROUTES`; default ``$LATSTAB_IPOPT_ROUTE``, else
+        :data:`DEFAULT_ROUTE`).
     """
 
-    def __init__(self, model, options: dict | None = None, warm_start: bool = True):
+    def __init__(self, model, options: dict | None = None, warm_start: bool = True, route: str | None = None):
+        self.route = route or os.environ.get(ROUTE_SWITCH, DEFAULT_ROUTE)
+        if self.route not in ROUTES:
+            raise ValueError(f"Ipopt route must be one of {ROUTES} (argument or ${ROUTE_SWITCH}), got {self.route!r}")
         self.compiled = CompiledModel(model)
-        self.problem = CasadiIpoptProblem(self.compiled)
+        c = self.compiled
         self.options = {**DEFAULT_OPTIONS, **(options or {})}
         self.warm_start = warm_start
         self._last = None
+        self.callbacks = _Callbacks(c)
+        self._nlp = None
+        self._nlpsol = {}
+        if self.route == "cyipopt":
+            import cyipopt
+            self._nlp = cyipopt.Problem(n=c.n, m=c.m, problem_obj=self.callbacks, lb=c.x_lb, ub=c.x_ub,
+                                        cl=c.g_lb, cu=c.g_ub)
+            for k, v in self.options.items():
+                self._nlp.add_option(k, v)
+
+    def _options(self, warm: bool) -> dict:
+        out = dict(self.options)
+        for k, v in (WARM if warm else COLD).items():
+            out[k] = v if warm or k not in self.options else self.options[k]
+        return out
 
     def solve(self, x0: np.ndarray | None = None, p: np.ndarray | None = None) -> IpoptResult:
         """Solve at the current Param values (or at parameter vector ``p``, in
         :attr:`CompiledModel.params` order); ``x0`` overrides the start point."""
-        prob = self.problem
-        # a DM built once per solve: converting the ~1e4 parameters on every callback
-        # cost 0.4 ms a call
-        prob.p = ca.DM(self.compiled.param_values() if p is None else np.asarray(p, dtype=float))
-        prob.iterations = 0
-        options = dict(self.options)
-        if self.warm_start and self._last is not None:
-            start = self._last if x0 is None else x0
-            options.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
-                            "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-9})
+        cb = self.callbacks
+        cb.p = np.ascontiguousarray(self.compiled.param_values() if p is None else p, dtype=float)
+        cb.iterations = 0
+        warm = self.warm_start and self._last is not None
+        if warm:
+            x_prev, lam, zl, zu = self._last
+            start = x_prev if x0 is None else x0
+            multipliers = {"lagrange": lam, "zl": zl, "zu": zu}
         else:
-            prob.warm = None
             start = self.compiled.var_values() if x0 is None else x0
-        solver = CyIpoptSolver(prob, options=options)
-        t0 = time.perf_counter()
-        x, info = solver.solve(x0=np.asarray(start, float))
-        wall = time.perf_counter() - t0
-        code = int(info["status"])
-        msg = info["status_msg"]
-        msg = msg.decode() if isinstance(msg, bytes) else str(msg)
-        status = _STATUS.get(code, "error")
-        x = np.asarray(x, float)
-        self._last = x if status == "optimal" else None
+            multipliers = None
+        start = np.asarray(start, float)
+        #: what this solve started from (x0, p, the warm multipliers or None), for benchmarks
+        self.last_start = (start.copy(), cb.p.copy(), multipliers)
+        if self.route == "cyipopt":
+            for k, v in self._options(warm).items():
+                if k in WARM:
+                    self._nlp.add_option(k, v)
+            t0 = time.perf_counter()
+            x, info = self._nlp.solve(start, **(multipliers or {}))
+            wall = time.perf_counter() - t0
+            code = int(info["status"])
+            msg = info["status_msg"]
+            msg = msg.decode() if isinstance(msg, bytes) else str(msg)
+            status, iterations = _STATUS.get(code, "error"), cb.iterations
+            x, obj = np.asarray(x, float), float(info["obj_val"])
+            lam, zl, zu = (np.asarray(info[k]) for k in ("mult_g", "mult_x_L", "mult_x_U"))
+        else:
+            x, lam, zl, zu, obj, status, msg, iterations, wall = self._solve_casadi(start, cb.p, warm, multipliers)
+        self._last = (x, lam, zl, zu) if status == "optimal" else None
         self.compiled.load(x)
-        return IpoptResult(x=x, status=status, message=msg, iterations=prob.iterations, solve_time=wall,
-                           objective=float(info["obj_val"]), multipliers=np.asarray(info["mult_g"]))
+        return IpoptResult(x=x, status=status, message=msg, iterations=iterations, solve_time=wall,
+                           objective=obj, multipliers=lam)
+
+    def _solve_casadi(self, start, p, warm: bool, multipliers):
+        """The same NLP by CasADi's own Ipopt (``casadi.nlpsol``), one solver per warm/cold options."""
+        import casadi as ca
+        solver = self._nlpsol.get(warm)
+        if solver is None:
+            x, pp, f, g = self.compiled.expressions
+            opts = {k: v for k, v in self._options(warm).items() if k != "sb"}
+            opts["sb"] = "yes"
+            solver = self._nlpsol[warm] = ca.nlpsol("latstab_reference", "ipopt", {"x": x, "p": pp, "f": f, "g": g},
+                                                    {"ipopt": opts, "print_time": False, "error_on_fail": False})
+        c = self.compiled
+        args = dict(x0=start, p=p, lbx=c.x_lb, ubx=c.x_ub, lbg=c.g_lb, ubg=c.g_ub)
+        if multipliers is not None:
+            args.update(lam_g0=multipliers["lagrange"], lam_x0=multipliers["zu"] - multipliers["zl"])
+        t0 = time.perf_counter()
+        out = solver(**args)
+        wall = time.perf_counter() - t0
+        stats = solver.stats()
+        raw = str(stats.get("return_status", ""))
+        status = _CASADI_STATUS.get(raw, "error")
+        raw = f"{_CASADI_MESSAGE[raw]} ({raw})" if raw in _CASADI_MESSAGE else raw
+        lam_x = np.asarray(out["lam_x"], float).ravel()
+        x = np.asarray(out["x"], float).ravel()
+        return (x, np.asarray(out["lam_g"], float).ravel(), np.maximum(-lam_x, 0.0), np.maximum(lam_x, 0.0),
+                float(out["f"]), status, raw, int(stats.get("iter_count", 0)), wall)
 
 
 def nl_ipopt_available() -> bool:

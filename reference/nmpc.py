@@ -67,10 +67,14 @@ class NMPC:
         unstable past 2.8; at 80 km/h and dt = 0.1 s that is 26 substeps).
     options : dict, optional
         Ipopt options.
+    route : str, optional
+        How Ipopt is reached (:data:`reference.ipopt_bridge.ROUTES`; default the bridge's).
     """
 
     def __init__(self, params, settings, tire=None, bank: float = 0.0, substeps: int | None = None,
-                 options: dict | None = None, warm_start: bool = True, speed: float | None = None):
+                 options: dict | None = None, warm_start: bool = True, speed: float | None = None,
+                 route: str | None = None):
+        self.route = route          # the Ipopt route (reference.ipopt_bridge.ROUTES; None: the default)
         if substeps is None:
             substeps = 2
             if params.model == "general_ev":
@@ -207,7 +211,7 @@ class NMPC:
             terms += [M.rho[ci] * M.s[k, ci] + M.rho2[ci] * M.s[k, ci] ** 2 for ci in range(c)]
         M.cost = pyo.Objective(expr=pyo.quicksum(terms))
         self.model = M
-        self.session = IpoptSession(M, self.options, self.warm_start)
+        self.session = IpoptSession(M, self.options, self.warm_start, route=self.route)
         self._fresh = True
 
     # ------------------------------------------------------------------ solve

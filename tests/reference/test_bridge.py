@@ -6,7 +6,7 @@ import pytest
 
 import vehicle as V
 from reference import FormulationError, IpoptSession
-from reference.ipopt_bridge import CompiledModel, nl_ipopt_available, solve_nl
+from reference.ipopt_bridge import ROUTES, CompiledModel, nl_ipopt_available, solve_nl
 from reference.nmpc import NMPC
 from vehicle.problem import build_problem, paper_settings
 
@@ -82,21 +82,41 @@ def test_nmpc_derivatives_match_finite_differences():
         assert np.allclose(H[:, j], fd_h, rtol=1e-4, atol=1e-5), j
 
 
-def test_statuses_carry_ipopt_messages():
+@pytest.mark.parametrize("route", ROUTES)
+def test_statuses_carry_ipopt_messages(route):
     m = pyo.ConcreteModel()
     m.x = pyo.Var(initialize=0.0)
     m.o = pyo.Objective(expr=(m.x - 3) ** 2)
     m.lo = pyo.Constraint(expr=m.x >= 1)
     m.hi = pyo.Constraint(expr=m.x <= 0)
-    res = IpoptSession(m).solve()
+    res = IpoptSession(m, route=route).solve()
     assert res.status == "infeasible" and not res.ok and "nfeasib" in res.message
     r = pyo.ConcreteModel()
     r.x = pyo.Var(range(2), initialize=-1.0)
     r.o = pyo.Objective(expr=(1 - r.x[0]) ** 2 + 100 * (r.x[1] - r.x[0] ** 2) ** 2)
-    res = IpoptSession(r, {"max_iter": 2}).solve()
+    res = IpoptSession(r, {"max_iter": 2}, route=route).solve()
     assert res.status == "iteration_limit" and "Maximum number of iterations" in res.message
-    res = IpoptSession(r).solve()
+    res = IpoptSession(r, {"tol": 1e-30, "acceptable_tol": 1e-3, "acceptable_iter": 1, "max_iter": 300},
+                       route=route).solve()
+    assert res.status == "acceptable" and not res.ok        # acceptable is not optimal
+    res = IpoptSession(r, route=route).solve()
     assert res.ok and np.allclose(res.x, [1, 1], atol=1e-7)
+
+
+def test_both_ipopt_routes_solve_one_cftoc_alike_warm_and_cold():
+    """The two routes run one NLP with one set of options: same iterations, same point."""
+    from reference.cftoc import CFTOC
+    p = V.load_vehicle("dallara_av21")
+    s = paper_settings(p, path_model=True)
+    x = V.Plant(p, V.make_tire(p)).state_vector(u=50.0, y=1.0, r=0.05)
+    prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+    a, b = CFTOC(route="casadi"), CFTOC(route="cyipopt")
+    for k in range(2):                         # the second solve is warm
+        ra, rb = a.solve(prob), b.solve(prob)
+        assert ra.ok and rb.ok and ra.iterations == rb.iterations
+        np.testing.assert_allclose(ra.u, rb.u, rtol=1e-9, atol=1e-10)
+    with pytest.raises(ValueError, match="Ipopt route must be one of"):
+        IpoptSession(pyo.ConcreteModel(), route="ampl")
 
 
 def test_parameter_dependent_bounds_are_refused():
