@@ -55,7 +55,7 @@ def sweep_rates() -> dict:
         spec = load_sweep(path, plant=plant)
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            counts = run_sweep(spec, tmp, scheduler="processes", workers=2)
+            counts = run_sweep(spec, tmp, workers=2)
             wall = time.perf_counter() - t0
         out[plant] = {"runs": counts["ran"], "wall_s": wall, "runs_per_min": 60 * counts["ran"] / wall,
                       "errors": counts["errors"]}

@@ -70,6 +70,7 @@ class ReferenceGenerator:
         self.s = None
         self._tire = V.make_tire(scenario.vehicle)
         self._refs: dict = {}          # (kappa, bank) -> (trim reference, its largest slip angle)
+        self._grid: dict = {}          # bank -> (first grid index, trim references, which are solved)
 
     def trim(self, kappa: float, bank: float):
         """Cached trim at (kappa, bank); None where the tires cannot hold it."""
@@ -90,14 +91,27 @@ class ReferenceGenerator:
 
     def _trim_grid(self, kappa: np.ndarray, bank: float) -> np.ndarray:
         """:meth:`_trim_ref`'s references (N, 6) for a horizon's curvatures on one bank, interpolated
-        on the same grid in one pass."""
+        on the same grid in one pass: the grid's trims are kept as one array per bank, each row
+        solved the first time a horizon reaches it."""
         pos = kappa / self.KAPPA_STEP
         i = np.floor(pos)
         w = (pos - i)[:, None]
-        table = {j: self._trim_exact(j * self.KAPPA_STEP, bank)[0] for j in set(i.astype(int).tolist()) | set((i + 1).astype(int).tolist())}
-        lo = np.array([table[j] for j in i.astype(int).tolist()])
-        hi = np.array([table[j + 1] for j in i.astype(int).tolist()])
-        return (1 - w) * lo + w * hi
+        i = i.astype(np.int64)
+        lo, hi = int(i.min()), int(i.max()) + 1
+        start, rows, filled = self._grid.get(bank, (lo, np.zeros((0, 6)), np.zeros(0, bool)))
+        if lo < start or hi >= start + len(rows):        # widen the table to cover [lo, hi]
+            new_start = min(lo, start)
+            size = max(hi, start + len(rows) - 1) - new_start + 1
+            r2, f2 = np.zeros((size, 6)), np.zeros(size, bool)
+            r2[start - new_start:start - new_start + len(rows)] = rows
+            f2[start - new_start:start - new_start + len(rows)] = filled
+            start, rows, filled = new_start, r2, f2
+        need = np.unique(np.concatenate([i, i + 1])) - start
+        for j in need[~filled[need]].tolist():
+            rows[j] = self._trim_exact((j + start) * self.KAPPA_STEP, bank)[0]
+            filled[j] = True
+        self._grid[bank] = (start, rows, filled)
+        return (1 - w) * rows[i - start] + w * rows[i + 1 - start]
 
     def _trim_exact(self, kappa: float, bank: float) -> tuple[np.ndarray, float]:
         key = (kappa, bank)

@@ -187,7 +187,9 @@ class CheckpointPath:
         """(s, e_y, e_psi): nearest point of the line, offset to its left [m], heading error [rad]."""
         X, Y = self._x, self._y
         i = int(np.clip(np.searchsorted(X, x), 1, len(X) - 1))
-        lo, hi = max(0, i - 200), min(len(X) - 1, i + 200)      # the graph is nearly level: search nearby
+        # the line is a graph y(x): its nearest point lies within |e_y| of x along x, so 60 samples
+        # (15 m) either side cover any offset below 15 m
+        lo, hi = max(0, i - 60), min(len(X) - 1, i + 60)
         dx, dy = np.diff(X[lo:hi + 1]), np.diff(Y[lo:hi + 1])
         px, py = x - X[lo:hi], y - Y[lo:hi]
         t = np.clip((px * dx + py * dy) / (dx**2 + dy**2), 0.0, 1.0)
