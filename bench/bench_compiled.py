@@ -1,5 +1,8 @@
 """The compiled plant and the whole realtime step, measured as a user meets them.
 
+0. One plant step (dt = 0.1 s: 100 RK4 substeps for the EV, 20 for the Dallara) from an
+   off-straight state, on each engine (Python floats, generated C, CasADi's virtual machine) in
+   blocks of 40 calls, in turn, four times; each block's first five calls are dropped.
 1. Closed loops of ``ev_torque_vectoring_limit`` and ``dallara_overtake_nominal`` on latstab's plant
    with the Python-float engine and the compiled one, alternating, after one warm-up run of each
    (compiling and the trim cache are set-up costs, reported apart): wall time per run.
@@ -21,6 +24,36 @@ import numpy as np  # noqa: E402
 
 SCENARIOS = ("ev_torque_vectoring_limit", "dallara_overtake_nominal")
 ENGINES = ("latstab-python", "latstab")
+
+
+def plant_steps(repeats: int = 40) -> list:
+    import vehicle as V
+    from vehicle import plant as P
+    from vehicle.ops import compile_function
+    rows = []
+    for name in ("general_ev", "dallara_av21"):
+        p = V.load_vehicle(name)
+        tire = V.make_tire(p)
+        env = V.Environment(bank=0.1)
+        fast, slow = V.Plant(p, tire, env), V.Plant(p, tire, env, engine="python")
+        x = slow.state_vector(u=30.0, r=0.1, v_y=0.3, phi=0.01)
+        W = np.array([100, 0.03, 200, 0.03, -50, 0, 300, 0.0])
+        n = int(np.ceil(0.1 / fast.max_step - 1e-9))
+        vm = compile_function(P.step_symbolic(p, tire, True, n), use_c=False)
+        ways = {"python": lambda: slow.step(x, W, 0.1), fast.engine: lambda: fast.step(x, W, 0.1),
+                "vm": lambda: vm(x, W, 0.1, 0.1 / n)}
+        res = {k: [] for k in ways}
+        for _ in range(4):                   # blocks of repeats per engine, in turn; a block's first
+            for k, f in ways.items():        # five calls (cold caches after the other engine) dropped
+                for i in range(repeats):
+                    t0 = time.perf_counter()
+                    f()
+                    if i >= 5:
+                        res[k].append(time.perf_counter() - t0)
+        med = {k: np.median(v) * 1e3 for k, v in res.items()}
+        rows.append({"vehicle": name, "substeps": n, **{f"{k}_ms": v for k, v in med.items()},
+                     "python/compiled": med["python"] / med[fast.engine]})
+    return rows
 
 
 def closed_loops(repeats: int) -> list:
@@ -96,6 +129,8 @@ def main() -> None:
     import pandas as pd
     from comparison.bench_realtime import machine
     print(machine())
+    print("\none plant step, dt = 0.1 s (median over blocks of 40 per engine, in turn)")
+    print(pd.DataFrame(plant_steps()).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print("\nclosed loops, latstab plant: Python floats vs compiled (median of", args.repeats, "runs)")
     print(pd.DataFrame(closed_loops(args.repeats)).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     if not args.skip_sweep:

@@ -342,13 +342,17 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
     if status == "completed":
         last = plant_obj.measure(x_plant)
         final = {"t": steps * sc.dt, **{n: float(last[n]) for n in names}}
-    import casadi
-    import osqp
-    import pyomo
     df.attrs.update({"final_state": final, "status": status, **diverged, "plant": plant_obj.name,
                      "scenario": sc.name, "controller": getattr(ctrl, "name", str(controller)),
                      "vehicle": p.name, "plant_vehicle": pp.name, "plant_tire": sc.plant_tire or pp.tire_model,
-                     "versions": {"python": platform.python_version(), "numpy": np.__version__,
-                                  "osqp": osqp.__version__, "casadi": casadi.__version__,
-                                  "pyomo": pyomo.__version__}})
+                     "versions": _versions()})
     return df
+
+
+@lru_cache(maxsize=1)
+def _versions() -> dict:
+    """The versions a trajectory's provenance records, read from the installed distributions (importing
+    Pyomo to ask it costs a realtime-only sweep worker a second)."""
+    from importlib.metadata import version
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            **{name: version(name) for name in ("osqp", "casadi", "pyomo")}}

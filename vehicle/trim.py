@@ -62,9 +62,7 @@ def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0) -> Trim:
         w["steer_fl"] = w["steer_fr"] = z[2]
         return w
 
-    def resid(z):
-        d = plant_rhs(state(z), inputs(z), p, tire, env, SCALAR)
-        return [d["v_y"], d["r"], d["phi_dot"]]
+    resid, jac = _residual(p, tire, speed, bank, r, state, inputs, env)
 
     # several starts: the linear-tire bicycle model's trim (on the unsaturated side, where the
     # wanted root is), and side-slips around it.  The tire curve has roots on its saturated side
@@ -77,7 +75,7 @@ def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0) -> Trim:
                                                                 -0.1 * speed, 0.1 * speed)]
     best, best_slip, msg = None, np.inf, ""
     for z0 in starts:
-        z, info, ok, msg = fsolve(resid, z0, full_output=True, xtol=1e-12)
+        z, info, ok, msg = fsolve(resid, z0, fprime=jac, full_output=True, xtol=1e-12)
         if ok != 1 or max(abs(v) for v in resid(z)) >= 1e-6:
             continue
         f = corner_forces(state(z), inputs(z), p, tire, env, SCALAR)
@@ -99,3 +97,36 @@ def trim_reference(t: Trim, path_model: bool, roll_sign: float) -> np.ndarray:
     """The VHS model's state vector at the trim (e_y = 0 / y = 0)."""
     body = [t.v_y, t.r, roll_sign * t.phi, 0.0]
     return np.array(([0.0, t.e_psi] if path_model else [0.0]) + body)
+
+
+def _residual(p, tire, speed, bank, r, state, inputs, env):
+    """(residual, its Jacobian or None) in z = (v_y, phi, steer): (v_y_dot, r_dot, phi_ddot) of the
+    plant.  From the compiled plant Jacobian (one call gives both, kept for the point it was asked
+    at) when the vehicle and tire can key its cache; else Python floats, fsolve differencing them."""
+    from .plant import _hashable
+    if not _hashable(p, tire):
+        def resid(z):
+            d = plant_rhs(state(z), inputs(z), p, tire, env, SCALAR)
+            return [d["v_y"], d["r"], d["phi_dot"]]
+        return resid, None
+    from .models.jacobian import plant_jacobian
+    names = plant_states(p)
+    rows = [names.index(k) for k in ("v_y", "r", "phi_dot")]
+    iv, iphi = names.index("v_y"), names.index("phi")
+    isf, isr = ACTUATORS.index("steer_fl"), ACTUATORS.index("steer_fr")
+    x = np.zeros(len(names))
+    x[names.index("u")], x[names.index("r")] = speed, r
+    W = np.zeros(len(ACTUATORS))
+    memo = {}
+
+    def at(z):
+        key = tuple(float(v) for v in z)
+        if key not in memo:
+            memo.clear()
+            x[iv], x[iphi] = key[0], key[1]
+            W[isf] = W[isr] = key[2]
+            f, Jx, JW, _ = plant_jacobian(p, tire, x, W, bank)
+            J = np.column_stack([Jx[rows, iv], Jx[rows, iphi], JW[rows, isf] + JW[rows, isr]])
+            memo[key] = (f[rows], J)
+        return memo[key]
+    return (lambda z: at(z)[0]), (lambda z: at(z)[1])

@@ -1,0 +1,64 @@
+"""The whole realtime ``step()`` call on two checkouts of latstab, in turn, in one run.
+
+Each round runs, for each checkout, a fresh process that drives the realtime controller through
+``dallara_overtake_nominal`` and ``ev_torque_vectoring_limit`` in closed loop twice (the second loop is
+reported: the first fills caches) and times every ``RealtimeMPC.step()`` call from outside; the first
+call is excluded.  Each checkout keeps its own compile cache.
+
+    git worktree add /tmp/before <commit>
+    python bench/bench_step_ab.py /tmp/before . [--rounds 3]
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+CHILD = r"""
+import json, os, sys, time
+sys.path.insert(0, sys.argv[1])
+import numpy as np
+from comparison.closed_loop import run_closed_loop
+from comparison.controllers import make_controller
+from vehicle.scenarios import load_scenario
+out = {}
+for name in ("dallara_overtake_nominal", "ev_torque_vectoring_limit"):
+    sc = load_scenario(name)
+    for rep in range(2):
+        ctrl = make_controller("realtime", sc)
+        mpc, calls = ctrl.mpc, []
+        inner = mpc.step
+        def timed(*a, _inner=inner, **k):
+            t0 = time.perf_counter()
+            r = _inner(*a, **k)
+            calls.append(time.perf_counter() - t0)
+            return r
+        mpc.step = timed
+        run_closed_loop(sc, ctrl)
+    c = np.array(calls[1:]) * 1e3
+    out[name] = [float(np.median(c)), float(np.percentile(c, 99)), float(c.max())]
+print(json.dumps(out))
+"""
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("roots", nargs=2, help="two checkouts (before, after)")
+    ap.add_argument("--rounds", type=int, default=3)
+    args = ap.parse_args()
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    caches = {root: tempfile.mkdtemp(prefix="latstab-ab-") for root in args.roots}
+    for r in range(args.rounds):
+        for root in args.roots:
+            proc = subprocess.run([sys.executable, "-c", CHILD, os.path.abspath(root)], capture_output=True,
+                                  text=True, cwd=tempfile.gettempdir(), env={**env, "LATSTAB_CACHE_DIR": caches[root]})
+            if proc.returncode:
+                sys.exit(f"{root}: {proc.stderr.strip().splitlines()[-1]}")
+            res = json.loads(proc.stdout.strip().splitlines()[-1])
+            cells = "  ".join(f"{k}: p50 {v[0]:.3f} p99 {v[1]:.3f} max {v[2]:.3f} ms" for k, v in res.items())
+            print(f"round {r + 1} {root}: {cells}")
+
+
+if __name__ == "__main__":
+    main()
