@@ -1,0 +1,51 @@
+"""OSQP's statuses mapped to the normalized ones, each from a QP built to produce it."""
+import numpy as np
+import osqp
+import pytest
+import scipy.sparse as sp
+
+from realtime.osqp_solver import _osqp_status, _solve
+
+
+def _run(P, q, A, lo, hi, **settings):
+    s = osqp.OSQP()
+    s.setup(sp.csc_matrix(P), np.asarray(q, float), sp.csc_matrix(A), np.asarray(lo, float), np.asarray(hi, float),
+            verbose=False, **settings)
+    return _osqp_status(_solve(s).info.status_val)
+
+
+def test_a_plain_qp_is_optimal():
+    assert _run(np.eye(2), [1.0, -1.0], np.eye(2), [-1, -1], [1, 1]) == "optimal"
+
+
+def test_contradictory_bounds_are_infeasible():
+    """x >= 1 and x <= 0 on one variable: primal infeasible."""
+    assert _run([[1.0]], [0.0], [[1.0], [1.0]], [1.0, -np.inf], [np.inf, 0.0]) == "infeasible"
+
+
+def test_an_unbounded_objective_is_infeasible():
+    """min -x with x >= 0 only: dual infeasible, which the controller treats as infeasible too."""
+    assert _run([[0.0]], [-1.0], [[1.0]], [0.0], [np.inf]) == "infeasible"
+
+
+def test_an_iteration_budget_of_one_is_max_iter():
+    rng = np.random.default_rng(0)
+    M = rng.normal(size=(30, 30))
+    P = M @ M.T + 1e-3 * np.eye(30)
+    A = rng.normal(size=(40, 30))
+    assert _run(P, rng.normal(size=30), A, -np.ones(40), np.ones(40), max_iter=1, check_termination=1,
+                polishing=False, eps_abs=1e-12, eps_rel=1e-12) == "max_iter"
+
+
+def test_an_unknown_status_is_an_error():
+    assert _osqp_status(-12345) == "error"
+
+
+@pytest.mark.parametrize("name, ours", [("OSQP_SOLVED_INACCURATE", "inaccurate"),
+                                        ("OSQP_PRIMAL_INFEASIBLE_INACCURATE", "infeasible"),
+                                        ("OSQP_DUAL_INFEASIBLE_INACCURATE", "infeasible"),
+                                        ("OSQP_TIME_LIMIT_REACHED", "time_limit")])
+def test_statuses_no_small_qp_reaches_map_by_name(name, ours):
+    """The statuses a small QP cannot be made to reach reliably, by OSQP's own names: an inaccurate
+    solve is never optimal."""
+    assert _osqp_status(getattr(osqp.SolverStatus, name)) == ours
