@@ -35,6 +35,27 @@ def test_rear_slip_constraint_binds_in_the_cftoc_and_the_nmpc(side):
     assert (-side * slip).max() == pytest.approx(0.02, abs=TOL["binding"]) and np.abs(slip).max() <= 0.02 + TOL["binding"]
 
 
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_yaw_rate_constraint_binds_in_the_cftoc_and_the_nmpc(side):
+    """A 3 m offset with the yaw-rate bound mu g / u cut to 0.05 rad/s (mu_y = 0.255 at 50 m/s; linear
+    tires, so the low mu bounds the yaw rate and not the forces): the plan turns back at the bound on
+    the side it turns to, in the CFTOC's row and in the NMPC's r."""
+    p = V.load_vehicle("dallara_av21").replace(mu_y=0.05 * 50.0 / 9.81)
+    r_max = 0.05                      # mu_y g / u, computed here rather than by the code under test
+    s = paper_settings(p, path_model=True, constraints=("yaw_rate",), Q=(100.0, 30.0, 10.0, 10.0, 20.0, 5.0),
+                       R=(1.0,), slack_penalty=1e9)
+    x = V.Plant(p, V.make_tire(p, "linear")).state_vector(u=50.0, y=3.0 * side)
+    prob = build_problem(p, s, x, np.zeros(8), np.zeros(6), tire=V.make_tire(p, "linear"))
+    cf = CFTOC().solve(prob)
+    r = cf.x[1:, prob.states.index("r")]
+    assert cf.ok and (-side * r).max() == pytest.approx(r_max, abs=TOL["binding"])
+    assert np.abs(r).max() <= r_max + TOL["binding"]
+    nm = NMPC(p, s, tire=V.make_tire(p, "linear"), substeps=2).solve(prob, x)
+    assert nm.status == "optimal"
+    rn = nm.x[1:, nm.states.index("r")]
+    assert (-side * rn).max() == pytest.approx(r_max, abs=TOL["binding"]) and np.abs(rn).max() <= r_max + TOL["binding"]
+
+
 def test_cftoc_agrees_with_realtime_qp_on_ltv_problems_of_both_paper_scenarios():
     """>= 50 LTV problems sampled along closed loops of the two paper scenarios."""
     per_d, _ = crosscheck("dallara_overtake_nominal", steps=90, every=3)
