@@ -5,8 +5,8 @@ Each round runs, for each checkout, a fresh process that drives the realtime con
 reported: the first fills caches) and times every ``RealtimeMPC.step()`` call from outside; the first
 call is excluded.  Each checkout keeps its own compile cache.
 
-    git worktree add /tmp/before <commit>
-    python bench/bench_step_ab.py /tmp/before . [--rounds 3]
+    git worktree add ../latstab-before <commit>
+    python bench/bench_step_ab.py ../latstab-before . [--rounds 3]
 """
 import argparse
 import json

@@ -1,7 +1,6 @@
 """``latstab run``: one controller through one scenario, metrics and plots."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import pandas as pd
 

@@ -262,8 +262,9 @@ def _hashable(*objs) -> bool:
     return True
 
 
-def _symbolic(p: VehicleParams, tire, hold_speed: bool):
-    """The right-hand side on CasADi symbols: f(x list, w list, bank) -> derivative list."""
+def symbolic_rhs(p: VehicleParams, tire, hold_speed: bool):
+    """:func:`plant_rhs` on CasADi symbols: rhs(x list, w list, bank) -> derivatives in
+    ``plant_states(p)`` order (the one model the compiled functions are generated from)."""
     from .ops import casadi_ops
     cops, names = casadi_ops(), plant_states(p)
 
@@ -271,7 +272,7 @@ def _symbolic(p: VehicleParams, tire, hold_speed: bool):
         env = Environment(bank=bank, hold_speed=hold_speed)
         d = plant_rhs(dict(zip(names, x)), dict(zip(ACTUATORS, w)), p, tire, env, cops)
         return [d[n] for n in names]
-    return rhs, cops
+    return rhs
 
 
 @lru_cache(maxsize=64)
@@ -285,7 +286,7 @@ def _step_function(p: VehicleParams, tire, hold_speed: bool, substeps: int):
 def step_symbolic(p: VehicleParams, tire, hold_speed: bool, substeps: int):
     """The CasADi Function of :func:`_step_function` before it is compiled."""
     from .ops import symbolic_function
-    rhs, _ = _symbolic(p, tire, hold_speed)
+    rhs = symbolic_rhs(p, tire, hold_speed)
     n = len(plant_states(p))
 
     def substep(x, w, bank, h):

@@ -661,7 +661,7 @@ def _rate_form(parts: dict, settings: MPCSettings, st: dict, actuation: np.ndarr
     (columns in the decisions' order).  R on the increments becomes a state weight on s (stages
     1..N, as R weighed u_0..u_{N-1}); the absolute bounds become state constraints on s.
     """
-    decisions, G = parts["decisions"], parts["G"]
+    decisions = parts["decisions"]
     rows = np.array([i for i, d in enumerate(decisions) if d.startswith("steer")], dtype=int)
     if not rows.size:
         raise SettingsError(f"steer_rate_max needs a steer decision; the decisions are {decisions}")

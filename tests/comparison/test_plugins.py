@@ -3,7 +3,6 @@ regress and sweep; divergence ends a run; missing metrics stay missing; CommonRo
 import math
 import textwrap
 
-import numpy as np
 import pandas as pd
 import pytest
 

@@ -1,5 +1,4 @@
 """Golden tables: the shipped ones hold, a perturbed controller weight is caught."""
-import pandas as pd
 
 from comparison.cli import main
 from comparison.regress import compare, read_table

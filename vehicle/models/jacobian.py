@@ -24,7 +24,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..plant import Environment, plant_rhs, plant_states
+from ..plant import plant_states, symbolic_rhs
 from ..geometry import ACTUATORS
 from .common import LinearModel, ModelStructure, actuator_matrix
 
@@ -36,14 +36,10 @@ _SOURCE = {"y": "y", "e_y": "y", "e_psi": "psi", "v_y": "v_y", "r": "r", "phi": 
 def plant_jacobian_function(p, tire):
     """(x_p, W, bank) -> (f, J_x, J_W, J_bank) of the plant at a held speed, compiled (cached per
     vehicle and tire law)."""
-    from ..ops import casadi_ops, compile_function, symbolic_jacobian
-    cops, names = casadi_ops(), plant_states(p)
-
-    def rhs(x, w, bank):
-        d = plant_rhs(dict(zip(names, x)), dict(zip(ACTUATORS, w)), p, tire,
-                      Environment(bank=bank[0], hold_speed=True), cops)
-        return [d[n] for n in names]
-    fn = symbolic_jacobian(f"latstab_jacobian_{p.model}", rhs, (len(names), len(ACTUATORS), 1), wrt=(0, 1, 2))
+    from ..ops import compile_function, symbolic_jacobian
+    rhs = symbolic_rhs(p, tire, hold_speed=True)
+    fn = symbolic_jacobian(f"latstab_jacobian_{p.model}", lambda x, w, bank: rhs(x, w, bank[0]),
+                           (len(plant_states(p)), len(ACTUATORS), 1), wrt=(0, 1, 2))
     return compile_function(fn)
 
 
