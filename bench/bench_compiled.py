@@ -96,29 +96,10 @@ def sweep_rates() -> dict:
 
 
 def step_calls() -> list:
-    from comparison.closed_loop import run_closed_loop
-    from comparison.controllers import make_controller
+    from bench_step_ab import time_step_calls
     from vehicle.scenarios import load_scenario
-    rows = []
-    for name in SCENARIOS:
-        sc = load_scenario(name)
-        for rep in range(2):                 # the second loop is reported: the first fills caches
-            ctrl = make_controller("realtime", sc)
-            mpc, calls = ctrl.mpc, []
-            inner = mpc.step
-
-            def timed(*a, _inner=inner, **k):
-                t0 = time.perf_counter()
-                r = _inner(*a, **k)
-                calls.append((time.perf_counter() - t0, r.step_time))
-                return r
-            mpc.step = timed
-            run_closed_loop(sc, ctrl)
-        c = np.array(calls[1:]) * 1e3         # the first call sets the solver up
-        rows.append({"scenario": name, "N": sc.settings.N, "calls": len(c), "p50_ms": np.median(c[:, 0]),
-                     "p99_ms": np.percentile(c[:, 0], 99), "max_ms": c[:, 0].max(),
-                     "step_time_p50_ms": np.median(c[:, 1])})
-    return rows
+    return [{"scenario": name, "N": load_scenario(name).settings.N, "p50_ms": v[0], "p99_ms": v[1], "max_ms": v[2]}
+            for name, v in time_step_calls(SCENARIOS).items()]
 
 
 def main() -> None:

@@ -15,30 +15,47 @@ import subprocess
 import sys
 import tempfile
 
-CHILD = r"""
-import json, os, sys, time
+SCENARIOS = ("dallara_overtake_nominal", "ev_torque_vectoring_limit")
+
+
+def time_step_calls(names=SCENARIOS) -> dict:
+    """{scenario: (p50, p99, max) [ms]} of every ``RealtimeMPC.step()`` call, timed from outside, in
+    the second of two closed loops (the first fills caches), the first call excluded; latstab is
+    imported from whichever checkout is first on ``sys.path``."""
+    import time
+
+    import numpy as np
+
+    from comparison.closed_loop import run_closed_loop
+    from comparison.controllers import make_controller
+    from vehicle.scenarios import load_scenario
+    out = {}
+    for name in names:
+        sc = load_scenario(name)
+        for _ in range(2):
+            ctrl = make_controller("realtime", sc)
+            mpc, calls = ctrl.mpc, []
+            inner = mpc.step
+
+            def timed(*a, _inner=inner, _calls=calls, **k):
+                t0 = time.perf_counter()
+                r = _inner(*a, **k)
+                _calls.append(time.perf_counter() - t0)
+                return r
+            mpc.step = timed
+            run_closed_loop(sc, ctrl)
+        c = np.array(calls[1:]) * 1e3
+        out[name] = (float(np.median(c)), float(np.percentile(c, 99)), float(c.max()))
+    return out
+
+
+#: a fresh process for one checkout: latstab from argv[1], this script's function from argv[2]
+CHILD = """
+import json, sys
 sys.path.insert(0, sys.argv[1])
-import numpy as np
-from comparison.closed_loop import run_closed_loop
-from comparison.controllers import make_controller
-from vehicle.scenarios import load_scenario
-out = {}
-for name in ("dallara_overtake_nominal", "ev_torque_vectoring_limit"):
-    sc = load_scenario(name)
-    for rep in range(2):
-        ctrl = make_controller("realtime", sc)
-        mpc, calls = ctrl.mpc, []
-        inner = mpc.step
-        def timed(*a, _inner=inner, **k):
-            t0 = time.perf_counter()
-            r = _inner(*a, **k)
-            calls.append(time.perf_counter() - t0)
-            return r
-        mpc.step = timed
-        run_closed_loop(sc, ctrl)
-    c = np.array(calls[1:]) * 1e3
-    out[name] = [float(np.median(c)), float(np.percentile(c, 99)), float(c.max())]
-print(json.dumps(out))
+sys.path.insert(1, sys.argv[2])
+from bench_step_ab import time_step_calls
+print(json.dumps(time_step_calls()))
 """
 
 
@@ -51,7 +68,8 @@ def main():
     caches = {root: tempfile.mkdtemp(prefix="latstab-ab-") for root in args.roots}
     for r in range(args.rounds):
         for root in args.roots:
-            proc = subprocess.run([sys.executable, "-c", CHILD, os.path.abspath(root)], capture_output=True,
+            proc = subprocess.run([sys.executable, "-c", CHILD, os.path.abspath(root),
+                                   os.path.dirname(os.path.abspath(__file__))], capture_output=True,
                                   text=True, cwd=tempfile.gettempdir(), env={**env, "LATSTAB_CACHE_DIR": caches[root]})
             if proc.returncode:
                 sys.exit(f"{root}: {proc.stderr.strip().splitlines()[-1]}")
