@@ -148,3 +148,44 @@ def test_sweep_on_a_running_cluster_by_address(tmp_path):
             assert client.submit(lambda v: v + 1, 41).result(timeout=30) == 42
             assert len(client.scheduler_info()["workers"]) == 1
     assert len(read_results(tmp_path / "o")) == 2
+
+
+def test_resume_after_a_kill_at_each_point_of_a_runs_life(tmp_path):
+    """A sweep killed while run k was in flight, after its trajectory but before its row, halfway
+    through writing its row or its trajectory, or after its row: resuming reruns exactly the runs
+    without a finished row, reads no temporary file, and ends with the rows and trajectories of an
+    uninterrupted sweep."""
+    spec = load_sweep("ci")
+    spec = {**spec, "runs": spec["runs"][:5]}
+    ids = [r["run_id"] for r in spec["runs"]]
+    full = tmp_path / "full"
+    run_sweep(spec, full, workers=1, trajectories=True)
+    ref = read_results(full)
+    out = tmp_path / "killed"
+    (out / "_trajectories").mkdir(parents=True)
+
+    def copy(src, dst, truncate=False):
+        data = src.read_bytes()
+        dst.write_bytes(data[: len(data) // 2] if truncate else data)
+    row = lambda rid: full / f"part-{rid}.parquet"                          # noqa: E731
+    traj = lambda rid: full / "_trajectories" / f"{rid}.parquet"            # noqa: E731
+    # run 0: finished (row and trajectory); run 1: in flight, nothing written
+    copy(row(ids[0]), out / f"part-{ids[0]}.parquet")
+    copy(traj(ids[0]), out / "_trajectories" / f"{ids[0]}.parquet")
+    # run 2: its trajectory written, then the kill before its row
+    copy(traj(ids[2]), out / "_trajectories" / f"{ids[2]}.parquet")
+    # run 3: killed halfway through writing its row (a truncated temporary file)
+    copy(traj(ids[3]), out / "_trajectories" / f"{ids[3]}.parquet")
+    copy(row(ids[3]), out / f".part-{ids[3]}.parquet.tmp", truncate=True)
+    # run 4: killed halfway through writing its trajectory
+    copy(traj(ids[4]), out / "_trajectories" / f".{ids[4]}.parquet.tmp", truncate=True)
+    assert done_ids(out) == {ids[0]}
+    counts = run_sweep(spec, out, workers=1, trajectories=True)
+    assert counts["skipped"] == 1 and counts["ran"] == 4 and counts["errors"] == 0
+    after = read_results(out)
+    pd.testing.assert_frame_equal(_values(after), _values(ref))
+    assert sorted(p.stem for p in (out / "_trajectories").glob("*.parquet")) == sorted(ids)
+    for rid in ids:
+        pd.testing.assert_frame_equal(pd.read_parquet(out / "_trajectories" / f"{rid}.parquet").drop(
+            columns=["solve_time", "step_time"]), pd.read_parquet(traj(rid)).drop(columns=["solve_time", "step_time"]))
+    assert not list(out.glob(".part-*")) and not list((out / "_trajectories").glob(f".{ids[4]}*"))
