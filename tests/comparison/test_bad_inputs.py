@@ -368,8 +368,10 @@ def _apply(doc, m):
 
 VEHICLE = tomllib.loads((DATA / "vehicles" / "dallara_av21.toml").read_text())
 EV_VEHICLE = tomllib.loads((DATA / "vehicles" / "general_ev.toml").read_text())
+#: the vehicle file's keys with defaults (vehicle.params): a file may leave them out
+VEHICLE_DEFAULTS = ("description", "tire_model", "dugoff_form", "pacejka_C", "pacejka_E")
 V_MUT = ([("dallara", m) for m in _mutations(VEHICLE, skip=("name", "description"),
-                                              required=[k for k in VEHICLE if k not in ("description",)])]
+                                              required=[k for k in VEHICLE if k not in VEHICLE_DEFAULTS])]
          + [("ev", m) for m in _mutations(EV_VEHICLE, skip=("name", "description"), required=["m", "I_w"])])
 SCEN = {n: tomllib.loads((DATA / "scenarios" / f"{n}.toml").read_text())
         for n in ("dallara_overtake_bank23", "ev_torque_vectoring_limit", "oval_45")}
@@ -416,6 +418,30 @@ def test_fuzz_sweep_files(tmp_path_factory, capsys, m):
                capsys, "sweep")
 
 
+# every case of the samples above, for `pytest -m slow` (the fast suite samples them)
+@pytest.mark.slow
+@pytest.mark.parametrize("case", V_MUT, ids=lambda c: "")
+def test_every_vehicle_file_mutation(tmp_path, capsys, case):
+    which, m = case
+    doc = _apply(VEHICLE if which == "dallara" else EV_VEHICLE, m)
+    _file_fuzz(tmp_path, dump(doc), ["model", "show", "FILE", "--speed", "30"], capsys, "veh")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", S_MUT, ids=lambda c: "")
+def test_every_scenario_file_mutation(tmp_path, capsys, case):
+    name, m = case
+    _file_fuzz(tmp_path, dump(_apply(SCEN[name], m)), ["run", "FILE", "--steps", "1", "--out-dir", str(tmp_path / "o")],
+               capsys, "scen")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("m", W_MUT, ids=lambda c: "")
+def test_every_sweep_file_mutation(tmp_path, capsys, m):
+    _file_fuzz(tmp_path, dump(_apply(SWEEP, m)), ["sweep", "FILE", "--out", str(tmp_path / "o"), "--workers", "1"],
+               capsys, "sweep")
+
+
 OPTION_VALUES = {
     "--steps": ["0", "-1", "20001", "abc", "1.5", "nan", ""],
     "--every": ["-1", "x", "1e3"],
@@ -447,6 +473,15 @@ CLI_CASES = ([(cmd + [opt, v], opt) for cmd, opts in COMMAND_OPTIONS for opt in 
 @settings(max_examples=120, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 @given(st.sampled_from(CLI_CASES))
 def test_fuzz_cli_values(capsys, case):
+    argv, option = case
+    with deadline(30):
+        assert cli(argv) == 2, f"accepted: {argv}"
+    one_line_error(capsys, option)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", CLI_CASES, ids=lambda c: " ".join(c[0]))
+def test_every_cli_value(capsys, case):
     argv, option = case
     with deadline(30):
         assert cli(argv) == 2, f"accepted: {argv}"
