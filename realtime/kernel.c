@@ -593,6 +593,49 @@ done:
     return status;
 }
 
+/* The full exact-penalty QP's KKT conditions at (z, y) (OSQP's rows and signs): stationarity
+ * relative to the gradient's scale (info[1], at most 1e-8), each row's violation relative to its
+ * tolerance rtol x its scale (info[2], at most 10), and every multiplier on its row's side.
+ * Returns 0 when they hold, 6 when not: latstab_mpc_dual returns no point that fails it. */
+int latstab_kkt_check(int nu, int nc, double rtol, const double *Hvv, const double *g, const double *Hss,
+                      const double *Tv, const double *HSu, const double *lo, const double *hi,
+                      const double *z, const double *y, double *info) {
+    const double *rho = g + nu, *h_hi = hi + nu, *h_lo = lo + nu + nc;
+    const double *v = z, *s = z + nu, *yup = y + nu, *ylo = y + nu + nc, *ys = y + nu + 2 * nc;
+    double scale = 1.0, stat = 0.0, viol = 0.0;
+    for (int i = 0; i < nu + nc; ++i) scale = fmax(scale, fabs(g[i]));
+    for (int i = 0; i < nu; ++i) {
+        double hv = 0.0, acc;
+        for (int k = 0; k < nu; ++k) hv += Hvv[(size_t)i * nu + k] * v[k];
+        scale = fmax(scale, fabs(hv));
+        acc = hv + g[i];
+        for (int k = 0; k < nu; ++k) acc += Tv[(size_t)k * nu + i] * y[k];
+        for (int j = 0; j < nc; ++j) acc += HSu[(size_t)j * nu + i] * (yup[j] + ylo[j]);
+        stat = fmax(stat, fabs(acc));
+    }
+    for (int j = 0; j < nc; ++j)
+        stat = fmax(stat, fabs(Hss[j] * s[j] + rho[j] - yup[j] + ylo[j] + ys[j]));
+    for (int i = 0; i < nu; ++i) {
+        double tv = 0.0;
+        for (int k = 0; k < nu; ++k) tv += Tv[(size_t)i * nu + k] * v[k];
+        double scl = rtol * fmax(1.0, fmax(fabs(isfinite(lo[i]) ? lo[i] : 0.0), fabs(isfinite(hi[i]) ? hi[i] : 0.0)));
+        viol = fmax(viol, fmax(lo[i] - tv, tv - hi[i]) / scl);
+        if ((y[i] > 0 && hi[i] - tv > 10 * scl) || (y[i] < 0 && tv - lo[i] > 10 * scl)) viol = fmax(viol, 1e3);
+    }
+    for (int j = 0; j < nc; ++j) {
+        double hv = 0.0;
+        for (int k = 0; k < nu; ++k) hv += HSu[(size_t)j * nu + k] * v[k];
+        double scl = rtol * fmax(fabs(h_hi[j] - h_lo[j]), 1e-12);
+        viol = fmax(viol, fmax(hv - s[j] - h_hi[j], h_lo[j] - hv - s[j]) / scl);
+        viol = fmax(viol, -s[j] / scl);
+        if (yup[j] < 0 || ylo[j] > 0 || ys[j] > 0) viol = fmax(viol, 1e3);
+    }
+    stat /= scale;
+    info[1] = stat;
+    info[2] = viol;
+    return (!(stat <= 1e-8) || !(viol <= 10.0)) ? 6 : 0;
+}
+
 /* ------------------------------------------------------------------------------------------
  * The condensed MPC QP of realtime/qp.py by the dual active-set method.
  *
@@ -720,42 +763,8 @@ int latstab_mpc_dual(int nu, int nc, int soft, int max_iter, double margin, doub
             }
         }
     }
-    if (status == 0) {
-        /* the full QP's KKT conditions at (z, y): stationarity and every row */
-        const double *v = z, *s = z + nu, *yup = y + nu, *ylo = y + nu + nc, *ys = y + nu + 2 * nc;
-        double scale = 1.0, stat = 0.0, viol = 0.0;
-        for (int i = 0; i < nu + nc; ++i) scale = fmax(scale, fabs(g[i]));
-        for (int i = 0; i < nu; ++i) {
-            double hv = 0.0, acc;
-            for (int k = 0; k < nu; ++k) hv += Hvv[(size_t)i * nu + k] * v[k];
-            scale = fmax(scale, fabs(hv));
-            acc = hv + g[i];
-            for (int k = 0; k < nu; ++k) acc += Tv[(size_t)k * nu + i] * y[k];
-            for (int j = 0; j < nc; ++j) acc += HSu[(size_t)j * nu + i] * (yup[j] + ylo[j]);
-            stat = fmax(stat, fabs(acc));
-        }
-        for (int j = 0; j < nc; ++j)
-            stat = fmax(stat, fabs(Hss[j] * s[j] + rho[j] - yup[j] + ylo[j] + ys[j]));
-        for (int i = 0; i < nu; ++i) {
-            double tv = 0.0;
-            for (int k = 0; k < nu; ++k) tv += Tv[(size_t)i * nu + k] * v[k];
-            double scl = rtol * fmax(1.0, fmax(fabs(isfinite(lo[i]) ? lo[i] : 0.0), fabs(isfinite(hi[i]) ? hi[i] : 0.0)));
-            viol = fmax(viol, fmax(lo[i] - tv, tv - hi[i]) / scl);
-            if ((y[i] > 0 && hi[i] - tv > 10 * scl) || (y[i] < 0 && tv - lo[i] > 10 * scl)) viol = fmax(viol, 1e3);
-        }
-        for (int j = 0; j < nc; ++j) {
-            double hv = 0.0;
-            for (int k = 0; k < nu; ++k) hv += HSu[(size_t)j * nu + k] * v[k];
-            double scl = rtol * fmax(fabs(h_hi[j] - h_lo[j]), 1e-12);
-            viol = fmax(viol, fmax(hv - s[j] - h_hi[j], h_lo[j] - hv - s[j]) / scl);
-            viol = fmax(viol, -s[j] / scl);
-            if (yup[j] < 0 || ylo[j] > 0 || ys[j] > 0) viol = fmax(viol, 1e3);
-        }
-        stat /= scale;
-        info[1] = stat;
-        info[2] = viol;
-        if (!(stat <= 1e-8) || !(viol <= 10.0)) status = 6;
-    }
+    if (status == 0)
+        status = latstab_kkt_check(nu, nc, rtol, Hvv, g, Hss, Tv, HSu, lo, hi, z, y, info);
     free(C);
     free(kind);
     return status;

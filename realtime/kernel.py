@@ -48,6 +48,7 @@ _STAGE = None
 _DUAL = None
 _UNC = None
 _ROLLOUT = None
+_KKT = None
 _TRIED = False
 #: why the kernel is or is not in use (for ``latstab bench`` and error reports)
 status = "not loaded yet"
@@ -58,7 +59,7 @@ def _build(target: Path) -> None:
 
 
 def _load():
-    global _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _TRIED, status
+    global _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _KKT, _TRIED, status
     _TRIED = True
     if os.environ.get(ENV_SWITCH, "1") == "0":
         status = f"disabled by {ENV_SWITCH}=0"
@@ -90,7 +91,10 @@ def _load():
     ro = lib.latstab_rollout
     ro.restype = ctypes.c_int
     ro.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 6
-    _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT = fn, z, s, q, c, ro
+    kk = lib.latstab_kkt_check
+    kk.restype = ctypes.c_int
+    kk.argtypes = [ctypes.c_int] * 2 + [ctypes.c_double] + [ctypes.c_void_p] * 10
+    _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _KKT = fn, z, s, q, c, ro, kk
     status = f"compiled ({target})"
     return fn
 
@@ -325,6 +329,23 @@ def dual_qp(qp, L, soft: bool, max_iter: int = 500, margin: float = 1e-3, rtol: 
     rc = _DUAL(nu, nc, int(bool(soft)), int(max_iter), float(margin), float(rtol), float(time_limit or 0.0),
                *(a.ctypes.data for a in arrays), z.ctypes.data, y.ctypes.data, info.ctypes.data)
     return rc, z, y, info
+
+
+def kkt_check(qp, z, y, rtol: float = 1e-9) -> tuple[bool, float, float]:
+    """(holds, stationarity residual / scale, worst row violation / tolerance) of the full
+    exact-penalty QP's KKT conditions at (z, y), OSQP's rows and signs: the check
+    :func:`dual_qp` passes every point through before calling it optimal."""
+    if not available():
+        raise RuntimeError(f"the compiled kernel is not available: {status}")
+    st = qp.structure
+    nu, nc = st.N * st.m, st.N * st.c
+    arrays = [np.ascontiguousarray(a, dtype=float) for a in (qp.Hvv, qp.g, qp.Hss, qp.Tv, qp.HSu, qp.lower,
+                                                             qp.upper, z, y)]
+    if arrays[7].shape != (nu + nc,) or arrays[8].shape != (nu + 3 * nc,):
+        raise ValueError(f"z must have {nu + nc} entries and y {nu + 3 * nc}")
+    info = np.zeros(4)
+    rc = _KKT(nu, nc, float(rtol), *(a.ctypes.data for a in arrays), info.ctypes.data)
+    return rc == 0, float(info[1]), float(info[2])
 
 
 def unconstrained(qp):

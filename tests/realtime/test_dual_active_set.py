@@ -131,3 +131,44 @@ def test_dual_steps_of_a_closed_loop_match_qpoases():
         W = res.command
         x = plant.step(x, W, s.dt)
     assert checked >= 5                   # the jump rides the yaw-rate bound for several steps
+
+
+@pytest.mark.parametrize("case", ["active", "infeasible"])
+def test_kkt_check_passes_the_optimum_and_refuses_points_that_violate_it(case):
+    """The C check every dual-solver point must pass: the dual optimum (matched against qpOASES above) holds it;
+    a first move moved by 1e-4, a multiplier on the wrong side of its row, and a point beyond an input
+    bound each fail it."""
+    if case == "active":
+        prob = _active_yaw_problem()
+    else:
+        p, s, x = _dallara_case(r0=0.5, slack_penalty=1e5)
+        prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
+    qp = build_qp(prob, K=stabilizing_gain(prob))
+    sol = SolveChain().solve(qp)
+    assert sol.phase == "dual"
+    ok, stat, viol = kernel.kkt_check(qp, sol.z, sol.y)
+    assert ok and stat <= 1e-8 and viol <= 10.0
+    z = sol.z.copy()
+    z[0] += 1e-4
+    assert not kernel.kkt_check(qp, z, sol.y)[0]                 # stationarity
+    st_ = qp.structure
+    nu, nc = st_.N * st_.m, st_.N * st_.c
+    y = sol.y.copy()
+    j = int(np.argmax(np.abs(y[nu:nu + nc]) + np.abs(y[nu + nc:nu + 2 * nc])))
+    # the active row's multiplier half as large again: signs and rows as they were, stationarity lost
+    y2 = y.copy()
+    y2[nu + j] *= 1.5
+    y2[nu + nc + j] *= 1.5
+    ok, stat1, viol1 = kernel.kkt_check(qp, sol.z, y2)
+    assert not ok and stat1 > 1e-8 and viol1 <= 10.0
+    # move the row's multiplier across zero on both sides, stationarity kept (the s row takes 2 d):
+    # only the sign test can refuse it
+    d = -(y[nu + j] + 1.0)
+    y[nu + j] += d
+    y[nu + nc + j] -= d
+    y[nu + 2 * nc + j] += 2 * d
+    ok, stat2, _ = kernel.kkt_check(qp, sol.z, y)
+    assert not ok and stat2 == pytest.approx(stat, abs=1e-12)
+    z = sol.z.copy()
+    z[:nu] += 10.0 * np.abs(qp.upper[:nu] - qp.lower[:nu]).clip(max=1e3)           # far past the input bounds
+    assert not kernel.kkt_check(qp, z, sol.y)[0]

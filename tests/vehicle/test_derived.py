@@ -91,3 +91,38 @@ def test_array_slips_and_loads_equal_the_per_wheel_forms():
     loads = wheel_loads(p, 0.02, -0.1, 0.3)
     ref = normal_loads(p, 0.02, -0.1, 0.3)
     assert np.allclose(loads, [ref[w] for w in wheels], rtol=1e-14, atol=0)
+
+
+def test_speed_check_and_yaw_rate_bound_at_their_edges(ev):
+    from vehicle.derived import MIN_SPEED, check_speed, wheel_loads, wheel_speed_bounds, yaw_rate_bound
+    assert check_speed(MIN_SPEED) == MIN_SPEED                      # the minimum itself is accepted
+    with pytest.raises(ValueError, match=r"speed = 0.5 m/s is below the models' minimum 1.0 m/s"):
+        check_speed(0.5)
+    with pytest.raises(ValueError, match="u_0 must be finite, got nan"):
+        check_speed(float("nan"), "u_0")
+    assert yaw_rate_bound(ev, 20.0) == pytest.approx(ev.mu_y * 9.81 / 20.0)
+    # the paper's band u/R_w (1 -+ lambda) beside the exact one
+    w0 = 20.0 / ev.R_w
+    assert wheel_speed_bounds(ev, 20.0, exact=False) == pytest.approx(((1 - ev.lambda_max) * w0, (1 + ev.lambda_max) * w0))
+    assert wheel_speed_bounds(ev, 20.0) == pytest.approx(((1 - ev.lambda_max) * w0, w0 / (1 - ev.lambda_max)))
+    np.testing.assert_array_equal(wheel_loads(ev, 0.01, 0.0), wheel_loads(ev, 0.01, 0.0, 0.0))   # flat by default
+    assert V.desired_yaw_rate(ev, 20.0, 0.0) == 0.0
+
+
+def test_friction_circle_torque_worked_out(ev):
+    """R_w mu_x F_z sqrt(1 - (F_y/(mu_y F_z))^2), the ratio clipped to [-1, 1] on both sides."""
+    from vehicle.derived import friction_circle_torque
+    p = ev.replace(mu_x=0.8, mu_y=1.1)
+    Fz = np.array([4000.0, 4000.0, 4000.0, 4000.0])
+    Fy = np.array([0.0, 2200.0, -2200.0, -9000.0])
+    ratio = np.clip(Fy / (1.1 * Fz), -1, 1)
+    np.testing.assert_allclose(friction_circle_torque(p, Fz, Fy), p.R_w * 0.8 * Fz * np.sqrt(1 - ratio**2))
+    assert friction_circle_torque(p, Fz, Fy)[3] == 0.0             # beyond the circle: no torque, not NaN
+
+
+def test_rear_slip_and_checkpoint_steer_worked_out(dallara):
+    from vehicle.derived import checkpoint_steer, rear_slip
+    assert rear_slip(dallara, 50.0, 0.5, 0.2) == pytest.approx((-0.5 + dallara.l_r * 0.2) / 50.0)
+    # toward a checkpoint 100 m ahead, 10 m left, less the side-slip angle v_y/u
+    assert checkpoint_steer(100.0, 10.0, 0.5, 50.0) == pytest.approx(math.atan2(10.0, 100.0) - 0.01)
+    assert checkpoint_steer(-1.0, 0.0, 0.0, 50.0) == pytest.approx(math.pi)       # behind: atan2, not atan

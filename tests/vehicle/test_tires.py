@@ -4,6 +4,7 @@ import itertools
 import numpy as np
 import pytest
 
+import vehicle as V
 from tests.tolerances import TOL
 from vehicle.tires import DUGOFF_S_FLOOR, DugoffTire, LinearTire, PacejkaTire
 
@@ -90,3 +91,74 @@ def test_pacejka_small_slip_stiffness_equals_file_value():
     for fz in (1000.0, 3000.0):
         lin = tire.linearize(0.0, 0.0, fz)
         assert lin.c_alpha == pytest.approx(8000.0) and lin.c_sigma == pytest.approx(10000.0)
+
+
+@pytest.mark.parametrize("model", ["dugoff", "dugoff_small_angle", "pacejka", "pacejka_load", "linear"])
+def test_make_tire_builds_each_law_from_the_vehicle_file(model):
+    """Every field from the file (friction scaled by mu_scale); the load-scaled Pacejka's reference
+    loads are the static per-wheel loads m g (l_other / l) / 2, worked out here."""
+    from vehicle.tires import DugoffTire, LinearTire, PacejkaTire
+    p = V.load_vehicle("dallara_av21").replace(dugoff_form="small_angle", pacejka_C=1.4, pacejka_E=-0.3)
+    t = V.make_tire(p, model, mu_scale=0.5)
+    cls = {"dugoff": DugoffTire, "dugoff_small_angle": DugoffTire, "pacejka": PacejkaTire,
+           "pacejka_load": PacejkaTire, "linear": LinearTire}[model]
+    assert type(t) is cls
+    assert t.C_alpha == p.cornering_stiffness and t.C_sigma == p.C_sigma
+    if model != "linear":
+        assert t.mu == pytest.approx(0.5 * p.mu_y)
+    if model.startswith("dugoff"):
+        assert t.form == "small_angle"           # the file's form, and the forced one
+    if model.startswith("pacejka"):
+        assert (t.C, t.E) == (1.4, -0.3)
+        l = p.l_f + p.l_r
+        front, rear = p.m * 9.81 * p.l_r / l / 2, p.m * 9.81 * p.l_f / l / 2
+        if model == "pacejka":
+            assert t.F_z0 is None
+        else:
+            assert t.F_z0 == pytest.approx((front, front, rear, rear), rel=1e-4)
+
+
+def test_unknown_tire_model_is_refused_naming_the_known_ones():
+    p = V.load_vehicle("dallara_av21")
+    with pytest.raises(ValueError, match="unknown tire model 'magic'; expected dugoff, dugoff_small_angle, "
+                                         "pacejka, pacejka_load or linear"):
+        V.make_tire(p, "magic")
+
+
+def test_linear_tire_linearization_is_its_own_forces_and_constant_stiffness():
+    t = V.LinearTire(5e4, 7e4)
+    lin = t.linearize([0.01, -0.02], [0.05, 0.0], [3000.0, 4000.0])
+    np.testing.assert_array_equal(lin.alpha, [0.01, -0.02])
+    np.testing.assert_array_equal(lin.sigma, [0.05, 0.0])
+    np.testing.assert_array_equal(lin.F_z, [3000.0, 4000.0])
+    np.testing.assert_allclose(lin.F_x, [3500.0, 0.0])
+    np.testing.assert_allclose(lin.F_y, [500.0, -1000.0])
+    np.testing.assert_array_equal(lin.c_alpha, [5e4, 5e4])
+    np.testing.assert_array_equal(lin.c_sigma, [7e4, 7e4])
+    assert lin.F_x.shape == lin.c_alpha.shape == (2,)
+
+
+def test_zero_slip_gives_zero_force_not_nan():
+    """At alpha = sigma = 0 the Dugoff law's S is its floor alone: finite, and the forces are 0."""
+    for tire in DUGOFF:
+        fx, fy = tire.forces(0.0, 0.0, FZ)
+        assert fx == 0.0 and fy == 0.0
+        lin = tire.linearize(0.0, 0.0, FZ)
+        assert np.isfinite(lin.c_alpha) and np.isfinite(lin.c_sigma)
+
+
+@pytest.mark.parametrize("tire", [DugoffTire(8000.0, 10000.0, 1.0), PacejkaTire(8000.0, 10000.0, 1.0)])
+def test_linearization_records_its_operating_point(tire):
+    lin = tire.linearize([0.01, 0.02], [0.03, -0.01], [1500.0, 2500.0])
+    np.testing.assert_array_equal(lin.alpha, [0.01, 0.02])
+    np.testing.assert_array_equal(lin.sigma, [0.03, -0.01])
+    np.testing.assert_array_equal(lin.F_z, [1500.0, 2500.0])
+
+
+@pytest.mark.parametrize("cls", [DugoffTire, PacejkaTire, LinearTire])
+def test_per_wheel_parameters_give_each_wheel_its_own_law(cls):
+    front, rear = 9000.0, 7000.0
+    tire = cls((front, front, rear, rear), 10000.0, 1.0) if cls is not LinearTire else cls((front, front, rear, rear), 10000.0)
+    assert [tire.wheel(i).C_alpha for i in range(4)] == [front, front, rear, rear]
+    assert tire.wheel(2).forces(0.01, 0.0, FZ)[1] == cls(*((rear, 10000.0, 1.0) if cls is not LinearTire
+                                                           else (rear, 10000.0))).forces(0.01, 0.0, FZ)[1]
