@@ -21,7 +21,7 @@ def test_rear_slip_constraint_binds_in_the_cftoc_and_the_nmpc(side):
     (a car 3 m left of the line turns right first: negative rear slip); the
     NMPC's nonlinear rear slip atan((-v_y + l_r r)/u) and the CFTOC's linear row both reach it."""
     p = V.load_vehicle("dallara_av21").replace(alpha_max=0.02)
-    s = paper_settings(p, path_model=True, constraints=("rear_slip",), Q=(100.0, 30.0, 10.0, 10.0, 20.0, 5.0),
+    s = paper_settings(p, path_model=True, N=20, constraints=("rear_slip",), Q=(100.0, 30.0, 10.0, 10.0, 20.0, 5.0),
                        R=(1.0,), slack_penalty=1e9)
     x = V.Plant(p, V.make_tire(p)).state_vector(u=50.0, y=3.0 * side)
     prob = build_problem(p, s, x, np.zeros(8), np.zeros(6))
@@ -42,7 +42,7 @@ def test_yaw_rate_constraint_binds_in_the_cftoc_and_the_nmpc(side):
     the side it turns to, in the CFTOC's row and in the NMPC's r."""
     p = V.load_vehicle("dallara_av21").replace(mu_y=0.05 * 50.0 / 9.81)
     r_max = 0.05                      # mu_y g / u, computed here rather than by the code under test
-    s = paper_settings(p, path_model=True, constraints=("yaw_rate",), Q=(100.0, 30.0, 10.0, 10.0, 20.0, 5.0),
+    s = paper_settings(p, path_model=True, N=20, constraints=("yaw_rate",), Q=(100.0, 30.0, 10.0, 10.0, 20.0, 5.0),
                        R=(1.0,), slack_penalty=1e9)
     x = V.Plant(p, V.make_tire(p, "linear")).state_vector(u=50.0, y=3.0 * side)
     prob = build_problem(p, s, x, np.zeros(8), np.zeros(6), tire=V.make_tire(p, "linear"))
