@@ -107,7 +107,7 @@ def test_nmpc_matches_cftoc_to_first_order():
     """Gap NMPC - CFTOC shrinks like eps^3: first-order agreement, and the
     second-order term vanishes by the car's mirror symmetry (odd dynamics)."""
     p = V.load_vehicle("dallara_av21")
-    s = paper_settings(p, path_model=True, constraints=())
+    s = paper_settings(p, path_model=True, N=20, constraints=())
     plant = V.Plant(p, V.make_tire(p))
     nm, cf = NMPC(p, s, substeps=2), CFTOC()
     gaps, sizes = [], []
