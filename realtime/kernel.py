@@ -131,12 +131,7 @@ def rollout(problem, u: np.ndarray) -> np.ndarray:
     lti = problem.A.strides[0] == 0 and problem.B.strides[0] == 0       # one block repeated (read-only views)
     A = np.ascontiguousarray(problem.A[0] if lti else problem.A, dtype=float)
     B = np.ascontiguousarray(problem.B[0] if lti else problem.B, dtype=float)
-    if lti and problem.Ed.strides[0] == 0 and problem.Dd.strides[0] == 0 and problem.Cphi.strides[0] == 0 \
-            and problem.Ckap.strides[0] == 0:
-        aff = (problem.Ed[0] @ problem.W0 + problem.Dd[0] + problem.Cphi[0] * problem.bank
-               + np.multiply.outer(problem.kappa, problem.Ckap[0]))
-    else:
-        aff = np.ascontiguousarray(problem.affine(), dtype=float)
+    aff = np.ascontiguousarray(problem.affine(), dtype=float)
     x0 = np.ascontiguousarray(problem.x0, dtype=float)
     U = np.ascontiguousarray(u, dtype=float)
     if U.shape != (N, m):

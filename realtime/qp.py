@@ -357,8 +357,7 @@ def _build_qp_kernel(problem, K) -> CondensedQP:
         buf[i_off[name]] = value.ravel()
     if K is not None:
         buf[i_off["K"]] = K.ravel()
-    base = problem.Ed[0] @ problem.W0 + problem.Dd[0] + problem.Cphi[0] * problem.bank
-    buf[i_off["aff"]].reshape(N, n)[:] = base + np.multiply.outer(problem.kappa, problem.Ckap[0])
+    buf[i_off["aff"]].reshape(N, n)[:] = problem.affine()
     out = template.copy()
     pi, po = buf.ctypes.data, out.ctypes.data
     kernel.condense_lti(N, n, m, c, tuple(pi + b for b in lay["in_bytes"]), tuple(po + b for b in lay["out_bytes"]))

@@ -9,8 +9,16 @@ very same functions.  No equation may branch with a Python ``if`` on a state:
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import platform
+import shutil
+import subprocess
+import sysconfig
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -67,16 +75,13 @@ SCALAR = MathOps(
 
 #: set to "0" to run CasADi functions in CasADi's virtual machine instead of compiled C
 JIT_SWITCH = "LATSTAB_JIT"
-#: flags for generated model code: -O1 compiles the unrolled equations several times faster than
-#: -O2 for the same run time within a few per cent (measured on the EV's RK4 step)
+#: flags for generated model code
 CFLAGS = ("-O1", "-fPIC", "-shared")
 
 
 def cache_dir():
     """Where compiled code is kept: ``$LATSTAB_CACHE_DIR``, else ``$XDG_CACHE_HOME/latstab``, else
     ``~/.cache/latstab``."""
-    import os
-    from pathlib import Path
     if os.environ.get("LATSTAB_CACHE_DIR"):
         return Path(os.environ["LATSTAB_CACHE_DIR"])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
@@ -85,9 +90,6 @@ def cache_dir():
 
 def c_compiler() -> str | None:
     """The C compiler's path ($CC, Python's own, cc or gcc), or None."""
-    import shutil
-    import sysconfig
-    import os
     for cand in (os.environ.get("CC"), (sysconfig.get_config_var("CC") or "").split(" ")[0], "cc", "gcc"):
         if cand and shutil.which(cand):
             return shutil.which(cand)
@@ -97,9 +99,6 @@ def c_compiler() -> str | None:
 def build_shared(source, target, flags=("-O2", "-fPIC", "-shared")) -> None:
     """Compile C ``source`` into the shared library ``target`` (written under a temporary name and
     renamed, so concurrent processes never load a half-written file); RuntimeError on failure."""
-    import os
-    import subprocess
-    import tempfile
     cc = c_compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC, or install gcc)")
@@ -171,12 +170,6 @@ def compile_function(fn, use_c: bool | None = None) -> CompiledFunction:
     """Generate C for a CasADi Function, compile it once per source into :func:`cache_dir` and load
     it; the virtual machine runs ``fn`` where there is no compiler, the build fails, ``use_c`` is
     False or ``$LATSTAB_JIT`` is ``0``."""
-    import hashlib
-    import os
-    import platform
-    import tempfile
-    from pathlib import Path
-
     import casadi as ca
     if use_c is None:
         use_c = os.environ.get(JIT_SWITCH, "1") != "0" and c_compiler() is not None

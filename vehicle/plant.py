@@ -152,16 +152,15 @@ class Plant:
         self.params, self.tire, self.env, self.max_step = params, tire, env or Environment(), float(max_step)
         self.states = plant_states(params)
         self.name = f"latstab ({type(tire).__name__.removesuffix('Tire').lower()} tires)"
-        self._engine = engine
-        self._hash_ok = _hashable(params, tire)
+        # the compiled functions are cached per vehicle and tire: an object that cannot key the
+        # cache (a user's tire law) is integrated in Python floats
+        self._compiled = engine == "compiled" and _hashable(params, tire)
 
     @property
     def engine(self) -> str:
         """What integrates the equations: ``"c"`` (generated C), ``"vm"`` (CasADi's virtual machine,
         where no C compiler exists) or ``"python"`` (Python floats, the oracle)."""
-        if self._engine == "python" or not self._hash_ok:
-            return "python"
-        return _diagnostics_function(self.params, self.tire).engine
+        return _diagnostics_function(self.params, self.tire).engine if self._compiled else "python"
 
     def reset(self, start, env: Environment | None = None) -> np.ndarray:
         """The state at t = 0 from a :class:`vehicle.plant_interface.Start` (the interface's reset)."""
@@ -210,7 +209,7 @@ class Plant:
             raise ValueError(f"dt must be a positive time in s, got {dt!r}")
         substeps = max(1, int(np.ceil(dt / self.max_step - 1e-9)))
         h = dt / substeps
-        if self._engine == "compiled" and self._hash_ok:
+        if self._compiled:
             fn = _step_function(self.params, self.tire, bool(self.env.hold_speed), substeps)
             return fn(x, w, float(self.env.bank), h)[0]
         for _ in range(substeps):
@@ -223,7 +222,7 @@ class Plant:
 
     def diagnostics(self, x: np.ndarray, w: np.ndarray) -> dict:
         """Slip angles, slip ratios, loads and forces at state x, input w (floats)."""
-        if self._engine == "compiled" and self._hash_ok:
+        if self._compiled:
             vals = _diagnostics_function(self.params, self.tire)(x, w, float(self.env.bank))[0]
             return dict(zip(DIAGNOSTICS, (float(v) for v in vals)))
         state = dict(zip(self.states, (float(v) for v in x)))
@@ -257,7 +256,7 @@ def _hashable(*objs) -> bool:
     try:
         for o in objs:
             hash(o)
-    except TypeError:      # a user's tire or parameter object that cannot key the cache: Python floats
+    except TypeError:
         return False
     return True
 

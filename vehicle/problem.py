@@ -243,7 +243,11 @@ class MPCProblem:
         return len(self.decisions)
 
     def affine(self) -> np.ndarray:
-        """c_j (N, n): the constant part of each stage's dynamics."""
+        """c_j (N, n): the constant part of each stage's dynamics (from one block when every stage
+        repeats one, as a time-invariant problem's read-only views do)."""
+        if all(a.strides[0] == 0 for a in (self.Ed, self.Dd, self.Cphi, self.Ckap)):
+            return (self.Ed[0] @ self.W0 + self.Dd[0] + self.Cphi[0] * self.bank
+                    + np.multiply.outer(self.kappa, self.Ckap[0]))
         return (np.einsum("kij,j->ki", self.Ed, self.W0) + self.Dd + self.Cphi * self.bank
                 + self.Ckap * self.kappa[:, None])
 
