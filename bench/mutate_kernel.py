@@ -18,7 +18,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = ["tests/realtime/test_stage_kernel.py", "tests/realtime/test_condense_qp.py",
-         "tests/realtime/test_dual_active_set.py", "tests/realtime/test_controller.py"]
+         "tests/realtime/test_dual_active_set.py", "tests/realtime/test_controller.py",
+         "tests/realtime/test_riccati_phase.py"]
 
 #: (name, the line as it is, the mutant)
 MUTANTS = [
@@ -42,6 +43,12 @@ MUTANTS = [
      "if (yup[j] < 0 || ylo[j] > 0 || ys[j] > 0) viol = fmax(viol, 1e3);", "if (0) viol = fmax(viol, 1e3);"),
     ("rollout: input term sign", "for (int j = 0; j < m; ++j) acc += Bk[(size_t)i * m + j] * uk[j];",
      "for (int j = 0; j < m; ++j) acc -= Bk[(size_t)i * m + j] * uk[j];"),
+    ("Riccati: stage weight Q dropped", "Sn[i * n + j] += acc + Q[i * n + j];", "Sn[i * n + j] += acc;"),
+    ("Riccati: reference term sign", "double acc = qn[i] - t[i];", "double acc = qn[i] + t[i];"),
+    ("Riccati: affine term dropped from the gain's right side", "for (int i = 0; i < n; ++i) t[i] += q[i];\n        for (int i = 0; i < m; ++i) {",
+     "for (int i = 0; i < n; ++i) t[i] = q[i];\n        for (int i = 0; i < m; ++i) {"),
+    ("Riccati: a state row's upper bound not checked", "if (h > hub[r] || h < hlb[r]) feasible = 0;",
+     "if (h < hlb[r]) feasible = 0;"),
 ]
 
 

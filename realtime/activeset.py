@@ -77,6 +77,33 @@ def solve_unconstrained(qp: CondensedQP) -> QPSolution | None:
     return _unconstrained_solution(qp, z, unpack(qp, z)[0], qp.objective(z), t0)
 
 
+def solve_unconstrained_problem(problem, K: np.ndarray | None = None) -> QPSolution | None:
+    """:func:`solve_unconstrained` of the step problem itself, before (and instead of) condensing it.
+
+    A backward Riccati recursion (``realtime.kernel.lq_unconstrained``) gives the minimizer of the
+    cost alone, its states and its cost in O(N (n + m)^3); when it meets every row it is the
+    condensed QP's optimum for the same reason as there, and the QP need not be built.  ``z`` is
+    given in the condensed QP's decisions (v = u + K x for the pre-stabilizing gain ``K``, zero
+    slack) and ``x`` holds the plan's states.  None when a row is violated or the kernel is off.
+    """
+    if not (kernel.enabled and kernel.available()):
+        return None
+    t0 = time.perf_counter()
+    rc, U, X, obj = kernel.lq_unconstrained(problem)
+    if rc != 0:
+        return None
+    N, c = problem.N, len(problem.constraint_names)
+    nu, nc = U.size, N * c
+    v = U if K is None else U + X[:-1] @ K.T
+    z = np.zeros(nu + nc)
+    z[:nu] = v.ravel()
+    y = np.zeros(nu + 3 * nc)
+    y[nu + 2 * nc:] = -np.tile(problem.rho, N)     # the s >= 0 rows carry the slack prices, as below
+    return QPSolution(u=U, slack=np.zeros((N, c)), status="optimal",
+                      raw_status="unconstrained optimum meets every row (Riccati, not condensed)", iterations=0,
+                      solve_time=time.perf_counter() - t0, objective=obj, z=z, y=y, phase="unconstrained", x=X)
+
+
 def _unconstrained_solution(qp, z, u, objective, t0) -> QPSolution:
     st = qp.structure
     nu, nc = st.N * st.m, st.N * st.c

@@ -118,6 +118,16 @@ class SolveChain:
     def _rescue_on(self) -> bool:
         return bool(self.rescue) and "rescue" not in self.skip
 
+    def solve_uncondensed(self, problem, K=None) -> QPSolution | None:
+        """Phase 1 on the step problem before it is condensed (:func:`activeset.solve_unconstrained_problem`):
+        its optimum when the cost's minimizer meets every row, else None (condense and :meth:`solve`)."""
+        if "unconstrained" in self.skip or self._needs_slack:
+            return None
+        sol = activeset.solve_unconstrained_problem(problem, K)
+        if sol is not None:
+            self._ws = None
+        return sol
+
     def solve(self, qp: CondensedQP, warm_x: np.ndarray | None = None, warm_y: np.ndarray | None = None,
               warm=None) -> QPSolution:
         """Solve ``qp``.  ``warm``: instead of ``warm_x``, ``warm_y``, a callable returning them,

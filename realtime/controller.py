@@ -136,6 +136,7 @@ class RealtimeMPC:
         """Forget the previous plan (warm start and trajectory linearization) and the disturbance estimate."""
         self._prev = None
         self._K = None
+        self._uncondensed_first = True
         self.estimator = DisturbanceEstimator() if self.settings.offset_free else None
 
     def step(self, plant_x, W0, x_ref, *, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
@@ -154,20 +155,27 @@ class RealtimeMPC:
         t1 = time.perf_counter()
         if self._K is None or self.refresh_gain:
             self._K = stabilizing_gain(problem)
-        qp = build_qp(problem, K=self._K)
-        t2 = time.perf_counter()
-        prev = self._prev
+        t_gain = time.perf_counter()
+        # while the plans meet every row the cost's minimizer is the optimum: found without condensing
+        uncondensed = getattr(self.backend, "solve_uncondensed", None)
+        sol = uncondensed(problem, self._K) if uncondensed is not None and self._uncondensed_first else None
+        t2 = t_cond = time.perf_counter()
+        if sol is None:
+            qp = build_qp(problem, K=self._K)
+            t_cond = time.perf_counter()
+            prev = self._prev
 
-        def warm():
-            """The previous plan and duals shifted one stage: OSQP's start (not needed by the shortcuts)."""
-            sol = prev.solution if prev is not None else None
-            if sol is None or sol.z is None or sol.z.shape[0] != qp.structure.n_z:
-                return None, None
-            u_w = np.vstack([prev.plan_u[1:], prev.plan_u[-1:]])
-            s_w = np.vstack([prev.slack[1:], prev.slack[-1:]])
-            x_w = np.concatenate([to_decisions(qp, u_w), s_w.ravel()])
-            return x_w, (shift_duals(qp.structure, sol.y) if sol.y is not None else None)
-        sol = self.backend.solve(qp, warm=warm)
+            def warm():
+                """The previous plan and duals shifted one stage: OSQP's start (not needed by the shortcuts)."""
+                sol = prev.solution if prev is not None else None
+                if sol is None or sol.z is None or sol.z.shape[0] != qp.structure.n_z:
+                    return None, None
+                u_w = np.vstack([prev.plan_u[1:], prev.plan_u[-1:]])
+                s_w = np.vstack([prev.slack[1:], prev.slack[-1:]])
+                x_w = np.concatenate([to_decisions(qp, u_w), s_w.ravel()])
+                return x_w, (shift_duals(qp.structure, sol.y) if sol.y is not None else None)
+            sol = self.backend.solve(qp, warm=warm)
+        self._uncondensed_first = sol.phase == "unconstrained"
         t3 = time.perf_counter()
         flags = ["rescued"] if sol.phase == "rescue" else []
         if sol.status == "optimal" or sol.status == "inaccurate":
@@ -185,7 +193,8 @@ class RealtimeMPC:
             u_plan = self._fallback(problem)
             if not np.isfinite(u_plan).all():
                 u_plan = np.zeros((problem.N, problem.m))
-        X = kernel.rollout(problem, u_plan)          # once per step: slack, plan and cost all use it
+        # once per step (or as the solver found them): slack, plan and cost all use it
+        X = sol.x if sol.x is not None and u_plan is sol.u else kernel.rollout(problem, u_plan)
         fallback = "fallback" in flags
         slack = sol.slack if not fallback else problem.violation(X[1:])
         if slack.size and slack.max() > 0.0:
@@ -203,7 +212,8 @@ class RealtimeMPC:
         result = StepResult(
             command=command, increment=increment, plan_u=u_plan, plan_x=X, status=sol.status,
             flags=tuple(flags), iterations=sol.iterations, solve_time=sol.solve_time, step_time=0.0,
-            timings={"build": t1 - t0, "condense": t2 - t1, "solve": t3 - t2}, slack=slack,
+            timings={"build": t1 - t0, "condense": (t_gain - t1) + (t_cond - t2),
+                     "solve": (t2 - t_gain) + (t3 - t_cond)}, slack=slack,
             max_slack=dict(zip(problem.constraint_names, slack.max(axis=0, initial=0.0).tolist())),
             cost=float(cost), problem=problem, solution=sol if not fallback else None,
             message=message, disturbance=None if self.estimator is None else self.estimator.estimate,

@@ -860,3 +860,169 @@ int latstab_rollout(int N, int n, int m, int ltv, const double *A, const double 
     }
     return 0;
 }
+
+/* The unconstrained LQ optimum of a step's problem by a backward Riccati recursion, without
+ * condensing: minimize sum_{k=1}^{N-1} e_k' Q e_k + e_N' P e_N + sum_{k<N} u_k' R u_k, e_k = x_k - xref_k,
+ * subject to x_{k+1} = A_k x_k + B_k u_k + aff_k from x_0 = x0 (the objective MPCProblem.cost sums,
+ * without slack).  With V_{k+1}(x) = x' S x + 2 q' x + const (S_N = P, q_N = -P xref_N):
+ *   M = R + B'SB,  [K k] = M^{-1} [B'SA, B'(S aff + q)],  u = -K x - k,
+ *   Acl = A - B K, d = aff - B k,
+ *   S <- K'RK + Acl' S Acl (+ Q),  q <- K'R k + Acl'(S d + q) (- Q xref_k)   for stage k >= 1.
+ * Then the forward pass gives U (N x m) and X ((N+1) x n), and obj the direct sum.  Costs
+ * O(N (n + m)^3) against condensing's O(N^2) and the condensed Cholesky's O(N^3 m^3).
+ * Layout as latstab_rollout (ltv == 0: one block of A, B); xref N x n (stages 1..N).
+ * Returns 0 when U meets every input bound and X_1..X_N every state row (hlb <= H x <= hub),
+ * so that with zero slack it is the exact-penalty QP's optimum; 1 when a row is violated; -1 when
+ * an M is not positive definite, a result is not finite, or out of memory. */
+static int chol_solve(int m, double *M, double *rhs, int ncols) {
+    /* M (m x m, row major) <- its lower Cholesky factor; rhs (m x ncols) <- M^{-1} rhs */
+    for (int j = 0; j < m; ++j) {
+        double d = M[j * m + j];
+        for (int k = 0; k < j; ++k) d -= M[j * m + k] * M[j * m + k];
+        if (!(d > 0.0) || !isfinite(d)) return -1;
+        d = sqrt(d);
+        M[j * m + j] = d;
+        for (int i = j + 1; i < m; ++i) {
+            double acc = M[i * m + j];
+            for (int k = 0; k < j; ++k) acc -= M[i * m + k] * M[j * m + k];
+            M[i * m + j] = acc / d;
+        }
+    }
+    for (int c = 0; c < ncols; ++c) {
+        for (int i = 0; i < m; ++i) {          /* L y = b */
+            double acc = rhs[i * ncols + c];
+            for (int k = 0; k < i; ++k) acc -= M[i * m + k] * rhs[k * ncols + c];
+            rhs[i * ncols + c] = acc / M[i * m + i];
+        }
+        for (int i = m - 1; i >= 0; --i) {     /* L' x = y */
+            double acc = rhs[i * ncols + c];
+            for (int k = i + 1; k < m; ++k) acc -= M[k * m + i] * rhs[k * ncols + c];
+            rhs[i * ncols + c] = acc / M[i * m + i];
+        }
+    }
+    return 0;
+}
+
+int latstab_lq_unconstrained(int N, int n, int m, int c, int ltv, const double *A, const double *B,
+                             const double *aff, const double *x0, const double *xref, const double *Q,
+                             const double *P, const double *R, const double *H, const double *hlb,
+                             const double *hub, const double *ulb, const double *uub,
+                             double *U, double *X, double *obj) {
+    size_t nn = (size_t)n * n, nm = (size_t)n * m, w1 = (size_t)m * (n + 1);
+    double *buf = malloc(sizeof(double) * ((size_t)N * w1 + 4 * nn + 2 * nm + (size_t)m * m + 4 * (size_t)n
+                                           + 2 * (size_t)m + 8));
+    if (!buf) return -1;
+    double *KK = buf;                     /* N blocks m x (n + 1): [K_k | k_k] */
+    double *S = KK + (size_t)N * w1, *Sn = S + nn, *Acl = Sn + nn, *SAcl = Acl + nn;
+    double *SB = SAcl + nn, *KR = SB + nm, *M = KR + nm;
+    double *q = M + (size_t)m * m, *d = q + n, *t = d + n, *qn = t + n;
+    double *Rk = qn + n, *kk = Rk + m;
+    int rc = 0;
+    memcpy(S, P, sizeof(double) * nn);
+    ax(n, n, P, xref + (size_t)(N - 1) * n, q);
+    for (int i = 0; i < n; ++i) q[i] = -q[i];
+    for (int k = N - 1; k >= 0 && rc == 0; --k) {
+        const double *Ak = A + (ltv ? k * nn : 0), *Bk = B + (ltv ? k * nm : 0), *ck = aff + (size_t)k * n;
+        double *Kb = KK + (size_t)k * w1;                /* m x (n + 1) */
+        ab(n, n, m, S, Bk, SB);                          /* S B */
+        atb(n, m, m, Bk, SB, M, 0);                      /* B' S B */
+        for (size_t i = 0; i < (size_t)m * m; ++i) M[i] += R[i];
+        ab(n, n, 1, S, ck, t);                           /* S c + q */
+        for (int i = 0; i < n; ++i) t[i] += q[i];
+        for (int i = 0; i < m; ++i) {                    /* [B'SA | B'(Sc + q)] */
+            for (int j = 0; j < n; ++j) {
+                double acc = 0.0;
+                for (int l = 0; l < n; ++l) acc += SB[l * m + i] * Ak[(size_t)l * n + j];
+                Kb[i * (n + 1) + j] = acc;
+            }
+            double acc = 0.0;
+            for (int l = 0; l < n; ++l) acc += Bk[(size_t)l * m + i] * t[l];
+            Kb[i * (n + 1) + n] = acc;
+        }
+        if (chol_solve(m, M, Kb, n + 1) != 0) { rc = -1; break; }
+        /* Acl = A - B K, d = c - B k */
+        for (int i = 0; i < n; ++i) {
+            for (int j = 0; j < n; ++j) {
+                double acc = Ak[(size_t)i * n + j];
+                for (int l = 0; l < m; ++l) acc -= Bk[(size_t)i * m + l] * Kb[l * (n + 1) + j];
+                Acl[i * n + j] = acc;
+            }
+            double acc = ck[i];
+            for (int l = 0; l < m; ++l) acc -= Bk[(size_t)i * m + l] * Kb[l * (n + 1) + n];
+            d[i] = acc;
+        }
+        if (k == 0) break;                               /* x_0 is given: S_0, q_0 are not needed */
+        /* K'R (n x m), R k (m) */
+        for (int l = 0; l < m; ++l) kk[l] = Kb[l * (n + 1) + n];
+        ax(m, m, R, kk, Rk);
+        for (int i = 0; i < n; ++i)
+            for (int j = 0; j < m; ++j) {
+                double acc = 0.0;
+                for (int l = 0; l < m; ++l) acc += Kb[l * (n + 1) + i] * R[l * m + j];
+                KR[i * m + j] = acc;
+            }
+        /* Sn = K'RK + Acl' S Acl + Q, symmetrized */
+        ab(n, n, n, S, Acl, SAcl);
+        atb(n, n, n, Acl, SAcl, Sn, 0);
+        for (int i = 0; i < n; ++i)
+            for (int j = 0; j < n; ++j) {
+                double acc = 0.0;
+                for (int l = 0; l < m; ++l) acc += KR[i * m + l] * Kb[l * (n + 1) + j];
+                Sn[i * n + j] += acc + Q[i * n + j];
+            }
+        for (int i = 0; i < n; ++i)
+            for (int j = 0; j < i; ++j) {
+                double s = 0.5 * (Sn[i * n + j] + Sn[j * n + i]);
+                Sn[i * n + j] = Sn[j * n + i] = s;
+            }
+        /* qn = K'R k + Acl'(S d + q) - Q xref_k (x_k's reference is row k - 1) */
+        ab(n, n, 1, S, d, t);
+        for (int i = 0; i < n; ++i) t[i] += q[i];
+        atb(n, n, 1, Acl, t, qn, 0);
+        ax(n, n, Q, xref + (size_t)(k - 1) * n, t);
+        for (int i = 0; i < n; ++i) {
+            double acc = qn[i] - t[i];
+            for (int l = 0; l < m; ++l) acc += Kb[l * (n + 1) + i] * Rk[l];
+            q[i] = acc;
+        }
+        memcpy(S, Sn, sizeof(double) * nn);
+    }
+    if (rc == 0) {
+        /* forward: u_k = -K_k x_k - k_k, x_{k+1} = A x_k + B u_k + c_k; cost and rows on the way */
+        double J = 0.0;
+        int feasible = 1;
+        memcpy(X, x0, sizeof(double) * n);
+        for (int k = 0; k < N; ++k) {
+            const double *Ak = A + (ltv ? k * nn : 0), *Bk = B + (ltv ? k * nm : 0), *Kb = KK + (size_t)k * w1;
+            const double *xk = X + (size_t)k * n;
+            double *uk = U + (size_t)k * m, *xn = X + (size_t)(k + 1) * n;
+            for (int i = 0; i < m; ++i) {
+                double acc = -Kb[i * (n + 1) + n];
+                for (int j = 0; j < n; ++j) acc -= Kb[i * (n + 1) + j] * xk[j];
+                uk[i] = acc;
+                if (acc < ulb[i] || acc > uub[i]) feasible = 0;
+            }
+            ax(m, m, R, uk, Rk);
+            for (int i = 0; i < m; ++i) J += uk[i] * Rk[i];
+            for (int i = 0; i < n; ++i) {
+                double acc = aff[(size_t)k * n + i];
+                for (int j = 0; j < n; ++j) acc += Ak[(size_t)i * n + j] * xk[j];
+                for (int j = 0; j < m; ++j) acc += Bk[(size_t)i * m + j] * uk[j];
+                xn[i] = acc;
+            }
+            for (int i = 0; i < n; ++i) t[i] = xn[i] - xref[(size_t)k * n + i];
+            ax(n, n, k == N - 1 ? P : Q, t, d);
+            for (int i = 0; i < n; ++i) J += t[i] * d[i];
+            for (int r = 0; r < c; ++r) {
+                double h = 0.0;
+                for (int j = 0; j < n; ++j) h += H[(size_t)r * n + j] * xn[j];
+                if (h > hub[r] || h < hlb[r]) feasible = 0;
+            }
+        }
+        *obj = J;
+        if (!isfinite(J)) rc = -1;
+        else rc = feasible ? 0 : 1;
+    }
+    free(buf);
+    return rc;
+}

@@ -49,6 +49,7 @@ _DUAL = None
 _UNC = None
 _ROLLOUT = None
 _KKT = None
+_LQ = None
 _TRIED = False
 #: why the kernel is or is not in use (for ``latstab bench`` and error reports)
 status = "not loaded yet"
@@ -59,7 +60,7 @@ def _build(target: Path) -> None:
 
 
 def _load():
-    global _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _KKT, _TRIED, status
+    global _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _KKT, _LQ, _TRIED, status
     _TRIED = True
     if os.environ.get(ENV_SWITCH, "1") == "0":
         status = f"disabled by {ENV_SWITCH}=0"
@@ -94,7 +95,10 @@ def _load():
     kk = lib.latstab_kkt_check
     kk.restype = ctypes.c_int
     kk.argtypes = [ctypes.c_int] * 2 + [ctypes.c_double] + [ctypes.c_void_p] * 10
-    _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _KKT = fn, z, s, q, c, ro, kk
+    lq = lib.latstab_lq_unconstrained
+    lq.restype = ctypes.c_int
+    lq.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 16
+    _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _KKT, _LQ = fn, z, s, q, c, ro, kk, lq
     status = f"compiled ({target})"
     return fn
 
@@ -140,6 +144,46 @@ def rollout(problem, u: np.ndarray) -> np.ndarray:
     _ROLLOUT(N, n, m, 0 if lti else 1, A.ctypes.data, B.ctypes.data, aff.ctypes.data, x0.ctypes.data,
              U.ctypes.data, X.ctypes.data)
     return X
+
+
+def lq_unconstrained(problem) -> tuple[int, np.ndarray, np.ndarray, float]:
+    """(code, U (N, m), X (N+1, n), objective): the step problem's unconstrained optimum by a backward
+    Riccati recursion in one compiled call, without condensing (``latstab_lq_unconstrained``).
+
+    ``code`` 0: U meets every input bound and X every state row, so with zero slack it is the
+    condensed QP's optimum; 1: a row is violated; -1: a stage's R + B'SB is not positive definite
+    or a result is not finite.  The objective is the problem's cost (:meth:`MPCProblem.cost`).
+    """
+    if not available():
+        raise RuntimeError(f"the compiled kernel is not available: {status}")
+    N, n, m = problem.N, problem.n, problem.m
+    c = len(problem.constraint_names)
+    lti = problem.A.strides[0] == 0 and problem.B.strides[0] == 0       # one block repeated (read-only views)
+    # one input buffer and one output buffer: two address lookups instead of sixteen
+    flat = np.concatenate([np.ravel(a) for a in (
+        problem.A[0] if lti else problem.A, problem.B[0] if lti else problem.B, problem.affine(), problem.x0,
+        problem.x_ref, problem.Q, problem.P, problem.R, problem.H, problem.h_lb, problem.h_ub, problem.u_lb,
+        problem.u_ub)]).astype(float, copy=False)
+    ins, outs = _lq_offsets(N, n, m, c, lti)
+    if flat.size != ins[-1]:
+        raise ValueError(f"the problem's arrays do not have the shapes of N = {N}, n = {n}, m = {m}, c = {c}")
+    out = np.empty(outs[-1])
+    pi, po = flat.ctypes.data, out.ctypes.data
+    rc = _LQ(N, n, m, c, 0 if lti else 1, *(pi + 8 * o for o in ins[:-1]), *(po + 8 * o for o in outs[:-1]))
+    U = out[:outs[1]].reshape(N, m)
+    X = out[outs[1]:outs[2]].reshape(N + 1, n)
+    return rc, U, X, float(out[outs[2]])
+
+
+@lru_cache(maxsize=32)
+def _lq_offsets(N: int, n: int, m: int, c: int, lti: bool) -> tuple[tuple, tuple]:
+    """Start offsets (in floats) of latstab_lq_unconstrained's 13 inputs and 3 outputs in their
+    buffers, each followed by the buffer's size."""
+    blocks = 1 if lti else N
+    sizes_in = (blocks * n * n, blocks * n * m, N * n, n, N * n, n * n, n * n, m * m, c * n, c, c, m, m)
+    sizes_out = (N * m, (N + 1) * n, 1)
+    return tuple(np.concatenate([[0], np.cumsum(sizes_in)]).tolist()), \
+        tuple(np.concatenate([[0], np.cumsum(sizes_out)]).tolist())
 
 
 def condense_lti(N, n, m, c, addresses_in, addresses_out) -> None:
@@ -242,9 +286,7 @@ def stage(p, settings, plant_x, W0, tire, bank: float = 0.0, x0=None):
     wheels = index.size > 5
     iopt, iopt_caps, size, cuts = _stage_options(struct.states, struct.col_v, struct.col_r, struct.col_omega,
                                                  struct.slip_law, kind, wheels)
-    # the structure's read-only arrays, alive while ``struct`` is
-    addr = tuple(a.ctypes.data for a in (struct.A_struct, struct.BL, struct.T_fixed, struct.E_direct, struct.C_phi,
-                                         struct.C_kappa))
+    addr = _struct_addresses(struct)
     dp = dp0.copy()
     dp[:index.size] = x[index]
     W0 = np.asarray(W0, dtype=float)
@@ -258,6 +300,23 @@ def stage(p, settings, plant_x, W0, tire, bank: float = 0.0, x0=None):
     if rc != 0:
         return None
     return _stage_result(p, settings, struct, u, W0, dp, wheels, out, cuts, x0 is not None)
+
+
+_ADDRESSES: dict = {}
+
+
+def _struct_addresses(struct) -> tuple:
+    """The addresses of a model structure's read-only arrays, looked up once per structure (the
+    entry holds the structure, so its arrays stay alive and its id is not reused)."""
+    hit = _ADDRESSES.get(id(struct))
+    if hit is not None and hit[0] is struct:
+        return hit[1]
+    addr = tuple(a.ctypes.data for a in (struct.A_struct, struct.BL, struct.T_fixed, struct.E_direct, struct.C_phi,
+                                         struct.C_kappa))
+    if len(_ADDRESSES) > 256:
+        _ADDRESSES.clear()
+    _ADDRESSES[id(struct)] = (struct, addr)
+    return addr
 
 
 @lru_cache(maxsize=1)

@@ -252,6 +252,8 @@ class QPSolution:
     #: how the OSQP backend found it: ``unconstrained``, ``dual``, ``active-set`` (exact shortcuts),
     #: ``hard`` (slack-free QP, certified), ``hard-rejected``, ``soft`` (full QP), ``rescue``
     phase: str = ""
+    #: the plan's states (N+1, n) when the phase computed them on the way (None: roll the plan out)
+    x: np.ndarray = field(repr=False, default=None)
 
     @property
     def ok(self) -> bool:

@@ -119,16 +119,25 @@ def test_controller_refuses_a_w0_beyond_the_actuators(ev_mpc):
         mpc.step(x, W, np.zeros(8))
 
 
-def test_a_non_finite_solver_answer_is_never_optimal(ev_mpc, monkeypatch):
+@pytest.mark.parametrize("phase", ["solve", "solve_uncondensed"])
+def test_a_non_finite_solver_answer_is_never_optimal(ev_mpc, monkeypatch, phase):
+    """Whichever entry answers (the condensed QP's chain, or the phase before condensing), a plan that
+    is not finite is replaced by the fallback and reported, never applied as optimal."""
     import dataclasses
     mpc, x = ev_mpc
-    real = mpc.backend.solve
+    real = getattr(mpc.backend, phase)
 
-    def nan_solve(qp, warm=None):
-        sol = real(qp, warm=warm)
-        return dataclasses.replace(sol, u=np.full_like(sol.u, np.nan), status="optimal")
-    monkeypatch.setattr(mpc.backend, "solve", nan_solve)
+    answered = []
+
+    def nan_answer(*args, **kwargs):
+        sol = real(*args, **kwargs)
+        answered.append(sol is not None)
+        return None if sol is None else dataclasses.replace(sol, u=np.full_like(sol.u, np.nan), status="optimal")
+    monkeypatch.setattr(mpc.backend, phase, nan_answer)
+    if phase == "solve":                # the condensed QP answers when the phase before it declines
+        monkeypatch.setattr(mpc.backend, "solve_uncondensed", lambda *a, **k: None)
     out = mpc.step(x, np.zeros(8), np.zeros(8))
+    assert answered == [True]          # the patched entry gave the step's answer (a straight start: no row binds)
     assert out.status == "error" and "fallback" in out.flags and "not finite" in out.message
     assert np.isfinite(out.command).all() and np.isfinite(out.plan_u).all()
 
