@@ -583,6 +583,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         return out or numpy_stage(p, settings, x_plant, W, tire, bank, x_caps, zoh, line_psi)
     op0, d0, caps = linearize(plant_x, W0, x0 if st["slip_caps"] else None, psi_ref)
     stages = [d0] * N
+    stages_vary = False         # the stage models are d0's, or (along a plan) each its own
     base_mode = "jacobian" if exact else "paper"
     along = mode in ("trajectory", "jacobian_trajectory")
     if previous_plan is not None and np.shape(previous_plan[0])[1] != len(states):
@@ -599,7 +600,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         # the previous plan's absolute actuation: its decisions are increments about its own W0
         # (this step's W0 already holds its first increment)
         W_prev = np.asarray(previous_plan[2], float) if len(previous_plan) > 2 else W0
-        stages = [d0]
+        stages, stages_vary = [d0], N > 1
         for j in range(1, N):
             # stage j of this horizon is stage j+1 of the previous one
             jj = min(j + 1, N - 1)
@@ -607,7 +608,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
             stages.append(linearize(xs, W_prev + G @ u_prev[jj], None)[1])
     elif along and mode == settings.linearization:
         mode = f"{base_mode} (no previous plan)"
-    time_invariant = len(stages) == N and all(d is d0 for d in stages)
+    time_invariant = not stages_vary
     if time_invariant:  # read-only views: no copies on the realtime path
         A, B, Ed = _repeat(d0.Ad, N), _repeat(d0.Ed @ st["TG"], N), _repeat(d0.Ed, N)
         Dd, Cphi, Ckap = _repeat(d0.Dd, N), _repeat(d0.Cd_phi, N), _repeat(d0.Cd_kappa, N)
@@ -643,7 +644,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     if np.any(lo > hi):
         i = int(np.argmax(lo > hi))
         raise SettingsError(f"input bounds of {decisions[i]} are empty: [{lo[i]:.6g}, {hi[i]:.6g}] about W0")
-    kappa = np.full(N, float(kappa)) if np.ndim(kappa) == 0 else np.broadcast_to(np.asarray(kappa, float), (N,)).copy()
+    kappa = np.full(N, float(kap)) if kap.ndim == 0 else kap.copy()   # kap: checked above, (N,) or scalar
     parts = dict(states=states, decisions=decisions, constraint_names=st["names"], N=N, dt=settings.dt,
                  A=A, B=B, Ed=Ed, Dd=Dd, Cphi=Cphi, Ckap=Ckap, x0=x0, x_ref=x_ref, Q=Q, R=R, P=P,
                  u_lb=lo, u_ub=hi, H=st["H"], h_lb=st["h_lb"], h_ub=st["h_ub"], rho=st["rho"], G=G, W0=W0,
