@@ -108,7 +108,10 @@ def test_failing_run_is_a_row_not_the_end(tmp_path, monkeypatch):
         "class Boom(BicyclePlant):\n"
         "    def step(self, state, command, dt, env=None):\n"
         "        raise RuntimeError('boom')\n")
-    monkeypatch.chdir(tmp_path)
+    # the plugin's folder on the path of this process and of the workers it starts (not a chdir: the
+    # workers of a mutation run find their configuration in the working directory)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")])))
     sweep = tmp_path / "bad.toml"
     sweep.write_text('scenario = "dallara_overtake_nominal"\nsteps = 5\n[grid]\nplant = ["latstab", "boom:Boom"]\n')
     counts = run_sweep(load_sweep(sweep), tmp_path / "o", workers=1)
