@@ -1,0 +1,63 @@
+"""A uniform random sample of the mutants mutmut generated, for a score estimate in minutes.
+
+The whole run over the named packages is about 18,000 mutants, about 9 hours on 2 cores here. A
+uniform sample of n of them estimates the whole run's score within about 1.96 sqrt(s (1 - s) / n)
+(95 %).  Prints the sampled names that have no verdict yet (to pass to ``mutmut run``), or, with
+``--report``, the sample's verdicts, its score with that interval, and its survivors.
+
+    python bench/mutation_sample.py --n 700 --seed 2026 > names.txt
+    mutmut run --max-children 2 $(cat names.txt)
+    python bench/mutation_sample.py --n 700 --seed 2026 --report
+"""
+import argparse
+import math
+import random
+import sys
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mutation_summary import verdicts  # noqa: E402
+
+
+def sample(n: int, seed: int) -> dict:
+    """{name: verdict} of n mutants drawn uniformly without replacement (names sorted first, so the
+    draw depends on the seed and the generated mutants only)."""
+    v = verdicts()
+    names = sorted(v)
+    chosen = random.Random(seed).sample(names, min(n, len(names)))
+    return {name: v[name] for name in sorted(chosen)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=700)
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--report", action="store_true", help="the sample's verdicts instead of names to run")
+    args = ap.parse_args()
+    s = sample(args.n, args.seed)
+    if not args.report:
+        print("\n".join(name for name, verdict in s.items() if verdict == "not checked"))
+        return
+    c = Counter(s.values())
+    print(f"sample of {len(s)} (seed {args.seed}): " + ", ".join(f"{k} {c[k]}" for k in sorted(c)))
+    for label, den in (("reached by a selected test", c["killed"] + c["survived"]),
+                       ("all sampled (no tests counts as survived)", c["killed"] + c["survived"] + c["no tests"])):
+        if den:
+            p = c["killed"] / den
+            half = 1.96 * math.sqrt(p * (1 - p) / den)
+            print(f"score over {label}: {c['killed']} / {den} = {100 * p:.1f} % +- {100 * half:.1f} %")
+    packages = sorted({name.split(".")[0] for name in s})
+    for pkg in packages:
+        cp = Counter(v for name, v in s.items() if name.split(".")[0] == pkg)
+        den = cp["killed"] + cp["survived"]
+        print(f"  {pkg}: killed {cp['killed']}, survived {cp['survived']}, no tests {cp['no tests']}"
+              + (f", {100 * cp['killed'] / den:.1f} % of reached" if den else ""))
+    print("survivors:")
+    for name, verdict in s.items():
+        if verdict == "survived":
+            print("  " + name)
+
+
+if __name__ == "__main__":
+    main()
