@@ -240,7 +240,7 @@ class CommonRoadPlant:
             F0, mu = tm.formula_lateral(alpha[cr], gamma[cr], Fz[cr], p.tire)
             Fy = tm.formula_lateral_comb(slip[cr], alpha[cr], gamma[cr], mu, Fz[cr], F0, p.tire)
             out.update({f"alpha_{wheel}": -alpha[cr], f"F_z_{wheel}": Fz[cr], f"F_y_{wheel}": Fy,
-                        f"sigma_{wheel}": -slip[cr] / (1 - slip[cr]) if slip[cr] < 1 else math.nan})
+                        f"sigma_{wheel}": -slip[cr]})      # CommonRoad's s = 1 - R_w omega / v_w
         out["RI"] = (Fz["LF"] + Fz["LR"] - Fz["RF"] - Fz["RR"]) / (p.m * GRAVITY)
         return out
 
@@ -262,7 +262,7 @@ class CommonRoadPlant:
             F0r, mur = tm.formula_lateral(a_r, 0, Fzr, p.tire)
             Fyf = tm.formula_lateral_comb(s_f, a_f, 0, muf, Fzf, F0f, p.tire)
             Fyr = tm.formula_lateral_comb(s_r, a_r, 0, mur, Fzr, F0r, p.tire)
-            sig_f, sig_r = -s_f / (1 - s_f), -s_r / (1 - s_r)
+            sig_f, sig_r = -s_f, -s_r        # the interface's (R_w omega - v_w) / v_w
         else:
             # vehicle_dynamics_st: F_y = mu C_S F_z alpha (C_S = -p_ky1/p_dy1 per unit load), ISO sign
             mu, C_S = p.tire.p_dy1, -p.tire.p_ky1 / p.tire.p_dy1

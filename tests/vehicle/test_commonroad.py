@@ -124,3 +124,43 @@ def test_shipped_file_is_the_bridge_output():
     assert p.h_cg == pytest.approx(commonroad_parameters("bmw_320i").h_cg, abs=0.01)
     raw = tomllib.loads((DATA / "commonroad_bmw_320i.toml").read_text())
     assert all(entry["source"] for key, entry in raw.items() if isinstance(entry, dict))
+
+
+@pytest.mark.parametrize("kind", ["commonroad-st", "commonroad-std"])
+def test_single_track_report_balances_the_librarys_own_derivatives(kind):
+    """The reported per-wheel forces and loads against CommonRoad's own right-hand side (the oracle):
+    yaw I_z r' = a F_yf - b F_yr and side-slip m v (beta' + r) = F_yf + F_yr (the std model at zero
+    steer and side-slip, where its longitudinal forces drop out of both), the loads summing to m g and
+    balancing the pitch moment of the acceleration, and (std) the wheel slips from the wheel speeds."""
+    plant = CommonRoadPlant(kind, speed=30.0)
+    p = plant.p
+    g = 9.81
+    if kind == "commonroad-st":
+        states = [[0, 0, 0.03, 29.0, 0, 0.2, 0.01], [0, 0, -0.02, 31.0, 0, -0.1, 0.02]]
+    else:          # steer 0, side-slip 0: the std model's F_x terms vanish from r' and beta'
+        states = [[0, 0, 0.0, 29.0, 0, 0.2, 0.0, 29.5 / p.R_w, 28.8 / p.R_w],
+                  [0, 0, 0.0, 31.0, 0, -0.15, 0.0, 30.6 / p.R_w, 31.4 / p.R_w]]
+    for x in states:
+        x = np.array(x, float)
+        f = plant._f(x, x[2])                  # the library's derivative, the steer held
+        rep = plant.report(x)
+        Fyf, Fyr = rep["F_y_fl"] + rep["F_y_fr"], rep["F_y_rl"] + rep["F_y_rr"]
+        v, r = x[3], x[5]
+        assert p.I_z * f[5] == pytest.approx(p.a * Fyf - p.b * Fyr, rel=1e-9, abs=1e-6)
+        assert p.m * v * (f[6] + r) == pytest.approx(Fyf + Fyr, rel=1e-9, abs=1e-6)
+        a_long = plant.k_v * (plant.speed - v * math.cos(x[6]))
+        Fzf, Fzr = rep["F_z_fl"] + rep["F_z_fr"], rep["F_z_rl"] + rep["F_z_rr"]
+        assert Fzf + Fzr == pytest.approx(p.m * g, rel=1e-12)
+        assert p.a * Fzf - p.b * Fzr == pytest.approx(-p.m * a_long * p.h_s, rel=1e-9)
+        assert rep["F_y_fl"] == rep["F_y_fr"] and rep["F_z_rl"] == rep["F_z_rr"]
+        if kind == "commonroad-std":
+            # sigma = (R_w omega - v_wheel) / v_wheel, the wheel-centre speed v (zero steer and side-slip)
+            assert rep["sigma_fl"] == pytest.approx((p.R_w * x[7] - v) / v, rel=1e-9)
+            assert rep["sigma_rr"] == pytest.approx((p.R_w * x[8] - v) / v, rel=1e-9)
+            # the slip angles of the kinematics: alpha_f = atan(a r / v) (ISO; reported as its negative)
+            assert rep["alpha_fl"] == pytest.approx(-math.atan(p.a * r / v), rel=1e-12)
+            assert rep["alpha_rr"] == pytest.approx(-math.atan(-p.b * r / v), rel=1e-12)
+        else:
+            assert rep["alpha_fl"] == pytest.approx(x[2] - x[6] - p.a * r / v, rel=1e-12)
+            assert rep["alpha_rl"] == pytest.approx(p.b * r / v - x[6], rel=1e-12)
+            assert math.isnan(rep["sigma_fl"])
