@@ -7,6 +7,8 @@ import vehicle as V
 
 #: module-level memo dicts of the packages (each keyed by what it depends on)
 _MEMO_DICTS = ("_ADAPTERS", "_WHEELS_CACHE", "_STATIC_LAST", "_LAST", "_PACKED", "_ADDRESSES")
+#: module-level memo values, None until first built
+_MEMO_VALUES = ("_STATUS",)
 _PACKAGES = ("vehicle", "realtime", "reference", "comparison")
 
 
@@ -25,6 +27,8 @@ def _clear_memos() -> None:
                 value.cache_clear()
             elif attr in _MEMO_DICTS and isinstance(value, dict):
                 value.clear()
+            elif attr in _MEMO_VALUES:
+                setattr(mod, attr, None)
 
 
 @pytest.fixture(autouse=True)

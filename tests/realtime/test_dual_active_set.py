@@ -172,3 +172,22 @@ def test_kkt_check_passes_the_optimum_and_refuses_points_that_violate_it(case):
     z = sol.z.copy()
     z[:nu] += 10.0 * np.abs(qp.upper[:nu] - qp.lower[:nu]).clip(max=1e3)           # far past the input bounds
     assert not kernel.kkt_check(qp, z, sol.y)[0]
+
+
+def test_working_set_solve_with_slack_curvature_matches_qpoases_and_its_multipliers():
+    """The previous-active-set phase on full QPs whose slacks carry curvature (rho s + Hs s^2 / 2):
+    given the optimum's working set it returns the optimum of another solver, and its multipliers
+    (rho + Hs s on a row violated above, -(rho + Hs s) below) make the KKT residual vanish."""
+    from realtime import activeset
+    seen = set()
+    for seed in range(12):
+        qp = _random_qp(seed, curvature=True)
+        oracle = CasadiConicBackend("qpoases", tol=1e-12).solve(qp)
+        assert oracle.status == "optimal"
+        ws = activeset.working_set(qp, oracle.z)
+        seen.update(ws[1].tolist())
+        sol = activeset.solve_working_set(qp, ws)
+        assert sol is not None
+        assert np.allclose(sol.z, oracle.z, atol=1e-7)
+        assert _kkt(qp, sol.z, sol.y) < 1e-9
+    assert {2, -2} <= seen          # rows violated above and below were among them

@@ -46,3 +46,21 @@ def test_actuated_plant_delays_limits_and_lags(dallara):
     x0 = plant.reset(Start(speed=30.0), V.Environment())
     xi = ideal.reset(Start(speed=30.0), V.Environment())
     assert np.allclose(ideal.step(xi, cmd, 0.05)[:x0.size], plant.step(x0, cmd, 0.05), atol=1e-9)
+
+
+def test_dead_time_longer_than_a_sample_switches_at_its_remainder(dallara):
+    """T_d = 0.07 s with dt = 0.05 s: a command sent at t = 0 reaches the servo at 0.07 s, 0.02 s into
+    the second sample; with the rate limit alone (tau = 0, 0.4 rad/s) the servo has then turned
+    0.4 * 0.03 = 0.012 rad by the second sample's end, and nothing before."""
+    plant = V.Plant(dallara, V.make_tire(dallara))
+    ap = ActuatedPlant(plant, Actuators(steer_time_constant=0.0, steer_rate_max=0.4, steer_dead_time=0.07), dt=0.05)
+    assert ap.n_delay == 2
+    x = ap.reset(Start(speed=30.0), V.Environment())
+    cmd = np.zeros(8)
+    cmd[1] = cmd[3] = 0.05
+    x = ap.step(x, cmd, 0.05)
+    assert ap.measure(x)["actuation"][1] == 0.0           # the command is still on its way
+    x = ap.step(x, cmd, 0.05)
+    assert ap.measure(x)["actuation"][1] == pytest.approx(0.4 * 0.03, rel=1e-9)
+    x = ap.step(x, cmd, 0.05)
+    assert ap.measure(x)["actuation"][1] == pytest.approx(0.4 * 0.08, rel=1e-9)
