@@ -146,3 +146,43 @@ def test_cftoc_agrees_with_qp_when_constraints_cannot_be_met():
     assert np.max(np.abs(qp.u - ref.u) / span) < DU_TOL
     assert ref.cost == pytest.approx(qp.objective, rel=COST_TOL)
     assert np.allclose(ref.slack, qp.slack, atol=1e-6)
+
+
+def test_nmpc_path_kinematics_against_the_frenet_frame_and_the_linear_path_model():
+    """The NMPC's e_y, e_psi dynamics on a curve: the Frenet-frame closed forms at a finite point
+    (e_y' = u sin e_psi + v cos e_psi, e_psi' = r - kappa (u cos e_psi - v sin e_psi) / (1 - kappa e_y)),
+    and their central differences at the line against the linear path model's entries (e_y' = v_y +
+    u e_psi, e_psi' = r - u kappa), an implementation that shares none of this code."""
+    from types import SimpleNamespace
+    from vehicle.models import linear_model, operating_point
+    p = V.load_vehicle("dallara_av21")
+    s = paper_settings(p, path_model=True, N=5)
+    nm = NMPC(p, s)
+    u, kap = 50.0, 2e-3
+    M = SimpleNamespace(speed=u, kappa=[kap] * s.N)
+    W = [0.0] * 8
+
+    def rhs(e_y, e_psi, v_y, r):
+        xs = {"e_y": e_y, "e_psi": e_psi, "v_y": v_y, "r": r, "phi": 0.0, "phi_dot": 0.0}
+        out = nm._rhs(M, xs, W, 0)
+        return float(pyo.value(out["e_y"])), float(pyo.value(out["e_psi"]))
+    e_y, e_psi, v, r = 0.8, 0.03, -0.4, 0.12
+    dy, dpsi = rhs(e_y, e_psi, v, r)
+    assert dy == pytest.approx(u * np.sin(e_psi) + v * np.cos(e_psi), rel=1e-13)
+    assert dpsi == pytest.approx(r - kap * (u * np.cos(e_psi) - v * np.sin(e_psi)) / (1 - kap * e_y), rel=1e-13)
+    # at the line: the linear path model's rows
+    plant = V.Plant(p, V.make_tire(p))
+    lin = linear_model(p, operating_point(p, plant.state_vector(u=u), np.zeros(8), V.make_tire(p)), path=True)
+    i_y, i_psi = lin.states.index("e_y"), lin.states.index("e_psi")
+    h = 1e-6
+    for j, name in enumerate(("e_y", "e_psi", "v_y", "r")):
+        hi, lo = [0.0] * 4, [0.0] * 4
+        hi[j], lo[j] = h, -h
+        d_hi, d_lo = rhs(*hi), rhs(*lo)
+        col = lin.states.index(name)
+        assert (d_hi[0] - d_lo[0]) / (2 * h) == pytest.approx(lin.A[i_y, col], abs=1e-6)
+        # e_psi' depends on e_y through -kappa^2 u (the Frenet closed form), which the linear model drops
+        extra = -kap**2 * u if name == "e_y" else 0.0
+        assert (d_hi[1] - d_lo[1]) / (2 * h) == pytest.approx(lin.A[i_psi, col] + extra, abs=1e-8)
+    # the curvature's own column: e_psi' = r - u kappa at the line
+    assert rhs(0.0, 0.0, 0.0, 0.0)[1] == pytest.approx(lin.C_kappa[i_psi] * kap, rel=1e-12)
