@@ -106,3 +106,38 @@ def test_road_car_at_its_actuator_limits():
     assert out["bmw_double_lane_change_06g_rate_unaware"][1]["max_abs_e_y"] > 3.0
     status, m = out["bmw_curve_06g"]            # 15 s at 0.6 g behind the same actuators
     assert status == "completed" and m["max_abs_e_y"] < 0.1 and m["not_optimal"] == 0
+
+
+@pytest.mark.parametrize("tie", [True, False])
+@pytest.mark.parametrize("mode", ["paper", "trajectory"])
+def test_front_slip_rows_are_the_front_slip_angle(road, tie, mode):
+    """Each front-slip row of the rate-aware problem, at any augmented state, is the front slip angle
+    worked out by hand, alpha = (delta0 + increment) - (v_y + l_f r) / u, against +-alpha_front_max;
+    with the front steers tied or each its own decision, and along a previous plan (stages that differ)."""
+    p, s, plant = road
+    cons = s.constraints if "front_slip" in s.constraints else s.constraints + ("front_slip",)
+    s2 = dataclasses.replace(s, constraints=cons, tie_front_steer=tie, linearization=mode,
+                             R=s.R if tie else tuple(s.R) * 2)
+    W = np.zeros(8)
+    W[1], W[3] = (0.012, 0.012) if tie else (0.012, 0.007)
+    x = plant.state_vector(u=35.0, v_y=0.3, r=0.1)
+    prob = build_problem(p, s2, x, W, np.zeros(6))
+    if mode == "trajectory":           # along the first problem's own prediction: stages differ
+        u_prev = np.zeros((s2.N, prob.m))
+        prob = build_problem(p, s2, x, W, np.zeros(6), previous_plan=(prob.simulate(u_prev), u_prev, W))
+        assert not prob.info["time_invariant"] and prob.info["linearization"] == "trajectory"
+    u_speed, amax = prob.info["speed"], p.alpha_front_max
+    rows = [c for c, name in enumerate(prob.constraint_names) if name.startswith("front_slip_")]
+    assert len(rows) == (1 if tie else 2)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        X = rng.normal(size=prob.n) * 0.05
+        for c in rows:
+            which = prob.constraint_names[c].removeprefix("front_slip_")
+            dec = "steer_front" if which == "front" else f"steer_{which}"
+            delta0 = W[1] if which in ("front", "fl") else W[3]
+            inc = X[prob.states.index(f"increment_{dec}")]
+            alpha = delta0 + inc - (X[prob.states.index("v_y")] + p.l_f * X[prob.states.index("r")]) / u_speed
+            h = prob.H[c] @ X
+            assert h - prob.h_lb[c] == pytest.approx(alpha + amax, abs=1e-12)
+            assert prob.h_ub[c] - h == pytest.approx(amax - alpha, abs=1e-12)
