@@ -49,3 +49,22 @@ def test_statuses_no_small_qp_reaches_map_by_name(name, ours):
     """The statuses a small QP cannot be made to reach reliably, by OSQP's own names: an inaccurate
     solve is never optimal."""
     assert _osqp_status(getattr(osqp.SolverStatus, name)) == ours
+
+
+def test_settings_reach_the_live_solvers_with_and_without_an_iteration_budget():
+    """update_settings after both OSQP solvers exist: a time limit alone reaches each of them (and
+    keeps their budgets); an iteration budget gives the hard attempt min(budget, hard_max_iter) and
+    the full QP the budget (below the rescue's threshold)."""
+    from realtime.chain import SolveChain
+    from tests.realtime.test_dual_active_set import _random_qp
+    chain = SolveChain(max_iter=300, hard_max_iter=40)
+    chain.skip = frozenset({"unconstrained", "dual", "active-set", "rescue"})
+    chain.solve(_random_qp(5))
+    hard, soft = chain.osqp._hard, chain.osqp._solver
+    assert hard is not None and soft is not None
+    chain.update_settings(time_limit=0.5)
+    assert hard.settings.time_limit == soft.settings.time_limit == 0.5
+    assert (hard.settings.max_iter, soft.settings.max_iter) == (40, 300)
+    chain.update_settings(max_iter=25)
+    assert (hard.settings.max_iter, soft.settings.max_iter) == (25, 25)
+    assert chain.settings["max_iter"] == 25
