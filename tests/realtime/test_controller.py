@@ -234,6 +234,17 @@ def test_near_tolerance_check_accepts_an_optimum_and_refuses_a_perturbed_point()
     z = full.z.copy()
     z[0] += 1e-2                                                 # a visibly wrong first move
     assert not check.near_tolerance(qp, z, full.y)
+    # on a unit-scaled QP, the optimum's point with a multiplier moved by 1e-2: feasible, so only the
+    # dual test can refuse it (its bound is a few 1e-6 here)
+    from realtime import kernel
+    from realtime.activeset import hessian_factor
+    from tests.realtime.test_dual_active_set import _random_qp
+    small = _random_qp(3)
+    rc, z, y, _ = kernel.dual_qp(small, hessian_factor(small)[0], soft=True)
+    assert rc == 0 and check.near_tolerance(small, z, y)
+    y = y.copy()
+    y[0] += 1e-2
+    assert not check.near_tolerance(small, z, y)
 
 
 def test_rescue_solves_the_full_qp_osqp_misses_and_respects_the_budget():
