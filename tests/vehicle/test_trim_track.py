@@ -50,9 +50,10 @@ def test_oval_geometry():
         x, y, h = o.pose(s)
         for off in (-2.0, 0.0, 1.5):
             n = (-math.sin(h), math.cos(h))
-            s2, e_y, e_psi = o.project(x + off * n[0], y + off * n[1], h + 0.05, s_hint=s)
-            assert (s2 - s + o.length / 2) % o.length - o.length / 2 == pytest.approx(0, abs=1e-6)
-            assert e_y == pytest.approx(off, abs=1e-9) and e_psi == pytest.approx(0.05, abs=1e-12)
+            for hint in (s, None):        # with a hint and, as a first projection, without
+                s2, e_y, e_psi = o.project(x + off * n[0], y + off * n[1], h + 0.05, s_hint=hint)
+                assert (s2 - s + o.length / 2) % o.length - o.length / 2 == pytest.approx(0, abs=1e-6)
+                assert e_y == pytest.approx(off, abs=1e-9) and e_psi == pytest.approx(0.05, abs=1e-12)
     assert o.curvature(10.0) == 0 and o.curvature(300.0) == pytest.approx(1 / 300)
     assert o.bank(300.0) == pytest.approx(math.radians(20)) and o.bank(10.0) == pytest.approx(math.radians(9))
 
