@@ -257,6 +257,8 @@ def test_scenario_values_are_strict(tmp_path, doc_change, field, reason):
         load_scenario(f)
     msg = str(err.value)
     assert str(f) in msg and f"'{field}'" in msg and reason in msg, msg
+    # the same parts as attributes, for a program that reports them its own way
+    assert err.value.path == str(f) and err.value.key == field and reason in err.value.reason
 
 
 def test_delta_d_true_is_not_one_radian(tmp_path):

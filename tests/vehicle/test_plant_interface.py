@@ -42,5 +42,5 @@ def test_a_plant_without_the_interface_is_refused():
     class NotAPlant:
         def step(self, x, w, dt):
             return x
-    with pytest.raises(ValueError, match="lacks reset, measure, report"):
+    with pytest.raises(ValueError, match="NotAPlant lacks reset, measure, report"):   # names the class
         check_plant(NotAPlant())
