@@ -191,3 +191,25 @@ def test_working_set_solve_with_slack_curvature_matches_qpoases_and_its_multipli
         assert np.allclose(sol.z, oracle.z, atol=1e-7)
         assert _kkt(qp, sol.z, sol.y) < 1e-9
     assert {2, -2} <= seen          # rows violated above and below were among them
+
+
+def test_a_working_set_missing_an_input_bound_is_corrected_into_the_optimum():
+    """Drop one active input bound from the optimum's working set: the guess is refused as it is;
+    with corrections it becomes the optimum of another solver or is refused, never a wrong point,
+    and it is corrected in nearly every case (29 of the 31 here)."""
+    from realtime import activeset
+    fixed = tried = 0
+    for seed in range(12):
+        qp = _random_qp(seed, curvature=True)
+        oracle = CasadiConicBackend("qpoases", tol=1e-12).solve(qp)
+        ws = activeset.working_set(qp, oracle.z)
+        for i in np.flatnonzero(ws[0]):
+            off = (ws[0].copy(), ws[1].copy())
+            off[0][i] = 0
+            assert activeset.solve_working_set(qp, off) is None
+            sol = activeset.solve_working_set(qp, off, max_updates=8)
+            tried += 1
+            if sol is not None:
+                assert np.allclose(sol.z, oracle.z, atol=1e-7)
+                fixed += 1
+    assert tried == 31 and fixed >= 27
