@@ -180,3 +180,27 @@ def test_riccati_iteration_stands_in_for_a_refused_dare(monkeypatch):
     K = stabilizing_gain(prob)
     assert np.allclose(K, K_dare, rtol=1e-6, atol=1e-9)
     assert np.max(np.abs(np.linalg.eigvals(prob.A[0] - prob.B[0] @ K))) < 1
+
+
+def test_numpy_and_compiled_qps_agree_with_a_full_input_weight():
+    """A non-diagonal R (the numpy path's block-diagonal product instead of its diagonal shortcut)
+    against the compiled kernel, which takes R whole, and the cost of a plan against the QP's
+    objective at its decisions (zero slack, every row met by a small plan)."""
+    from realtime import kernel
+    if not kernel.available():
+        pytest.skip(f"no compiled kernel: {kernel.status}")
+    import dataclasses
+    _, prob = _problem("general_ev")
+    m = prob.m
+    L = np.random.default_rng(2).normal(size=(m, m))
+    prob = dataclasses.replace(prob, R=L @ L.T + np.eye(m))
+    assert np.count_nonzero(prob.R - np.diag(np.diag(prob.R)))
+    K = stabilizing_gain(prob)
+    fast, ref = build_qp(prob, K=K), build_qp(prob, K=K, use_kernel=False)
+    for f in ("Hvv", "g", "Tv"):
+        a, b = getattr(fast, f), getattr(ref, f)
+        assert np.allclose(a, b, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(b).max())), f
+    assert fast.constant == pytest.approx(ref.constant, rel=1e-10)
+    u = np.full((prob.N, m), 1e-3)
+    z = np.concatenate([to_decisions(ref, u), np.zeros(ref.structure.N * ref.structure.c)])
+    assert ref.objective(z) == pytest.approx(prob.cost(u), rel=1e-9)

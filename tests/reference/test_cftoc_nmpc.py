@@ -186,3 +186,16 @@ def test_nmpc_path_kinematics_against_the_frenet_frame_and_the_linear_path_model
         assert (d_hi[1] - d_lo[1]) / (2 * h) == pytest.approx(lin.A[i_psi, col] + extra, abs=1e-8)
     # the curvature's own column: e_psi' = r - u kappa at the line
     assert rhs(0.0, 0.0, 0.0, 0.0)[1] == pytest.approx(lin.C_kappa[i_psi] * kap, rel=1e-12)
+
+
+@pytest.mark.parametrize("path_model", [True, False])
+def test_nmpc_costs_the_linear_models_states(path_model):
+    """The NMPC's cost map lists the linear problem's states in its order, with or without the path
+    model (its 5-state form: y, v_y, r, phi, phi_dot)."""
+    p = V.load_vehicle("dallara_av21")
+    s = paper_settings(p, path_model=path_model, N=5)
+    nm = NMPC(p, s)
+    nm._build(0.0)
+    plant = V.Plant(p, V.make_tire(p))
+    prob = build_problem(p, s, plant.state_vector(u=50.0), np.zeros(8), np.zeros(6 if path_model else 5))
+    assert tuple(nm._model_states) == tuple(prob.states)

@@ -67,3 +67,14 @@ def test_plant_steady_turn_balances_forces(dallara):
     diag = plant.diagnostics(x, w)
     assert diag["F_Y"] / dallara.m == pytest.approx(s["u"] * s["r"], rel=1e-4)
     assert diag["M_Z"] == pytest.approx(0.0, abs=1e-3 * abs(diag["F_Y"]))
+
+
+def test_discrete_model_affine_term_defaults_to_a_flat_straight_road(dallara):
+    """affine(W0) is Ed W0 + Dd (no bank, no curvature); each of them adds its own column."""
+    from vehicle.discretize import discretize
+    from vehicle.models import linear_model, straight_operating_point
+    d = discretize(linear_model(dallara, straight_operating_point(dallara, 50.0), path=True), 0.05)
+    W0 = np.linspace(-0.01, 0.01, 8)
+    assert np.array_equal(d.affine(W0), d.Ed @ W0 + d.Dd)
+    assert np.allclose(d.affine(W0, bank=0.1, kappa=2e-3), d.Ed @ W0 + d.Dd + 0.1 * d.Cd_phi + 2e-3 * d.Cd_kappa,
+                       rtol=1e-15, atol=1e-18)

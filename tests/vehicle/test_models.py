@@ -242,3 +242,14 @@ def test_a_previous_plan_that_needed_slack_is_not_linearized_along():
     assert prob.info["linearization"] == "paper (the previous plan needed slack)" and prob.info["time_invariant"]
     ok = build_problem(p, s, x, W_prev, ref, previous_plan=(X, u_prev, W_prev))
     assert ok.info["linearization"] == "trajectory"
+
+
+def test_straight_operating_point_balances_the_wheel_torques(ev):
+    """EV wheel speeds set where R_w f_x = Q at each wheel (on the tires the operating point then
+    evaluates at zero slip angle), omega = u (1 + sigma) / R_w."""
+    from vehicle.models import straight_operating_point
+    torque = (150.0, 150.0, -80.0, 220.0)
+    op = straight_operating_point(ev, 22.0, torque)
+    assert np.allclose(ev.R_w * op.tires.F_x, torque, rtol=1e-8, atol=1e-6)
+    assert np.allclose(op.omega, 22.0 * (1 + op.tires.sigma) / ev.R_w, rtol=1e-12)
+    assert np.all(op.tires.sigma[[0, 1, 3]] > 0) and op.tires.sigma[2] < 0
