@@ -126,6 +126,7 @@ def test_front_slip_rows_are_the_front_slip_angle(road, tie, mode):
         u_prev = np.zeros((s2.N, prob.m))
         prob = build_problem(p, s2, x, W, np.zeros(6), previous_plan=(prob.simulate(u_prev), u_prev, W))
         assert not prob.info["time_invariant"] and prob.info["linearization"] == "trajectory"
+    assert prob.Ed.shape == (s2.N, prob.n, 8)            # every stage's input map augmented too
     u_speed, amax = prob.info["speed"], p.alpha_front_max
     rows = [c for c, name in enumerate(prob.constraint_names) if name.startswith("front_slip_")]
     assert len(rows) == (1 if tie else 2)
@@ -141,3 +142,24 @@ def test_front_slip_rows_are_the_front_slip_angle(road, tie, mode):
             h = prob.H[c] @ X
             assert h - prob.h_lb[c] == pytest.approx(alpha + amax, abs=1e-12)
             assert prob.h_ub[c] - h == pytest.approx(amax - alpha, abs=1e-12)
+
+
+@pytest.mark.parametrize("weight", [0.0, 2.0])
+def test_rate_form_weights_and_dare_terminal(road, weight):
+    """The rate-aware weights: the increment states carry R (the steer's weight moves to them), the
+    rate decision carries steer_rate_weight / dt^2, or a floor of 1e-6 R when that is 0; with P =
+    "dare" the terminal weight solves the augmented model's Riccati equation (its residual, here)."""
+    p, s, plant = road
+    s2 = dataclasses.replace(s, steer_rate_weight=weight, P="dare")
+    prob = build_problem(p, s2, plant.state_vector(u=35.0, y=0.3), np.zeros(8), np.zeros(6))
+    rows = prob.info["rate"]["rows"]
+    R_inc = np.asarray(s.R, float)[rows]
+    expect = weight / s.dt**2 if weight else 1e-6 * R_inc
+    assert np.allclose(np.diag(prob.R)[rows], expect, rtol=1e-12)
+    n0 = prob.n - len(rows)
+    assert np.allclose(np.diag(prob.Q)[n0:], R_inc, rtol=1e-12)
+    A, B, Q, R, P = prob.A[0], prob.B[0], prob.Q, prob.R, prob.P
+    BP = B.T @ P
+    resid = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(R + BP @ B, BP @ A) + Q
+    assert np.abs(resid).max() <= 1e-8 * np.abs(P).max()
+    assert prob.Ed.shape == (s.N, prob.n, 8)
