@@ -345,3 +345,20 @@ def test_solve_chain_refuses_an_unknown_phase_and_only_osqp_keeps_osqp():
     from realtime.qp import build_qp, stabilizing_gain
     sol = chain.solve(build_qp(prob, K=stabilizing_gain(prob)))
     assert sol.phase in ("hard", "soft") and chain.last_dual is None
+
+
+def test_an_inaccurate_answer_is_applied_and_flagged_not_replaced(monkeypatch):
+    """A solver answer marked inaccurate (OSQP near its tolerance at the budget) is the step's plan,
+    flagged ``inaccurate``; only a failed one is replaced by the shifted previous plan."""
+    import dataclasses as dc
+    p, s, x = _dallara_case(r0=0.1)
+    mpc = RealtimeMPC(p, s)
+    first = mpc.step(x, np.zeros(8), np.zeros(6))
+    monkeypatch.setattr(mpc.backend, "solve_uncondensed", lambda *a, **k: None)
+    real = mpc.backend.solve
+    monkeypatch.setattr(mpc.backend, "solve", lambda qp, warm=None: dc.replace(real(qp, warm=warm), status="inaccurate"))
+    out = mpc.step(x, first.command, np.zeros(6))
+    assert out.status == "inaccurate" and "inaccurate" in out.flags and "fallback" not in out.flags
+    from realtime.qp import build_qp
+    exact = real(build_qp(out.problem, K=mpc._K))          # the same QP solved again: the plan is its answer
+    assert np.allclose(out.plan_u, exact.u, atol=1e-12)
