@@ -68,3 +68,24 @@ def test_settings_reach_the_live_solvers_with_and_without_an_iteration_budget():
     chain.update_settings(max_iter=25)
     assert (hard.settings.max_iter, soft.settings.max_iter) == (25, 25)
     assert chain.settings["max_iter"] == 25
+
+
+def test_a_reused_osqp_solver_takes_the_new_bounds():
+    """The persistent OSQP solver, set up on one QP and updated with the next one's values (same
+    structure, every input's upper bound halved toward its lower one): its answer is the new QP's,
+    as a solver set up on that QP alone finds it."""
+    import dataclasses
+    from realtime.chain import SolveChain
+    from tests.realtime.test_dual_active_set import _random_qp
+    first = _random_qp(11)
+    nu = first.structure.N * first.structure.m
+    upper = first.upper.copy()
+    upper[:nu] = first.lower[:nu] + 0.5 * (first.upper[:nu] - first.lower[:nu])
+    second = dataclasses.replace(first, upper=upper)
+    reused = SolveChain(eps_abs=1e-9, eps_rel=1e-9).only_osqp()
+    before = reused.solve(first)
+    got = reused.solve(second)
+    alone = SolveChain(eps_abs=1e-9, eps_rel=1e-9).only_osqp().solve(second)
+    assert got.status == alone.status == "optimal"
+    assert np.allclose(got.z, alone.z, atol=1e-6)
+    assert np.abs(got.z - before.z).max() > 1e-3           # the halved bounds moved the answer
