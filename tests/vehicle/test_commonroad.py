@@ -164,3 +164,27 @@ def test_single_track_report_balances_the_librarys_own_derivatives(kind):
             assert rep["alpha_fl"] == pytest.approx(x[2] - x[6] - p.a * r / v, rel=1e-12)
             assert rep["alpha_rl"] == pytest.approx(p.b * r / v - x[6], rel=1e-12)
             assert math.isnan(rep["sigma_fl"])
+
+
+@pytest.mark.parametrize("kind", ["commonroad-st", "commonroad-std", "commonroad-mb"])
+def test_adapter_steps_measures_and_limits_as_the_library_would(kind):
+    """The adapter's RK4 step against SciPy's integration of the library's own right-hand side, every
+    measured quantity present, the speed loop acting on the forward speed v cos(beta) (the
+    single-track model, whose v' is the acceleration asked for), and a given steering-rate limit on
+    both sides."""
+    from scipy.integrate import solve_ivp
+    from vehicle.plant_interface import MEASURED
+    plant = CommonRoadPlant(kind, speed=30.0, steering_rate_max=0.3)
+    assert (plant.p.steering.v_min, plant.p.steering.v_max) == (-0.3, 0.3)
+    x = plant.reset(Start(speed=29.0, v_y=0.4, r=0.05, steer=0.01))
+    assert set(MEASURED) <= set(plant.measure(x))
+    delta_cmd = 0.013       # the servo's rate (delta_cmd - delta) / tau = 0.15 rad/s stays below the limit: smooth
+    cmd = np.zeros(8)
+    cmd[1] = cmd[3] = delta_cmd
+    got = plant.step(x, cmd, 0.02)
+    ref = solve_ivp(lambda t, y: plant._f(y, delta_cmd), (0.0, 0.02), x, rtol=1e-11, atol=1e-11, method="DOP853")
+    assert np.allclose(got, ref.y[:, -1], rtol=1e-5, atol=1e-6)   # the wheel modes are stiff: RK4 to about 1e-6
+    if kind == "commonroad-st":       # its speed derivative is the acceleration input itself
+        v, beta = x[3], x[6]
+        assert beta != 0.0
+        assert plant._f(x, x[2])[3] == pytest.approx(plant.k_v * (plant.speed - v * math.cos(beta)), rel=1e-12)
