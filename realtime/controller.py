@@ -136,7 +136,6 @@ class RealtimeMPC:
         """Forget the previous plan (warm start and trajectory linearization) and the disturbance estimate."""
         self._prev = None
         self._K = None
-        self._uncondensed_first = True
         self.estimator = DisturbanceEstimator() if self.settings.offset_free else None
 
     def step(self, plant_x, W0, x_ref, *, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
@@ -157,8 +156,12 @@ class RealtimeMPC:
             self._K = stabilizing_gain(problem)
         t_gain = time.perf_counter()
         # while the plans meet every row the cost's minimizer is the optimum: found without condensing
+        # (tried first at the start and after a step that ended there; after one that bound a row, the
+        # condensed QP is built at once)
         uncondensed = getattr(self.backend, "solve_uncondensed", None)
-        sol = uncondensed(problem, self._K) if uncondensed is not None and self._uncondensed_first else None
+        last = None if self._prev is None else self._prev.solution
+        first = self._prev is None or (last is not None and last.phase == "unconstrained")
+        sol = uncondensed(problem, self._K) if uncondensed is not None and first else None
         t2 = t_cond = time.perf_counter()
         if sol is None:
             qp = build_qp(problem, K=self._K)
@@ -175,7 +178,6 @@ class RealtimeMPC:
                 x_w = np.concatenate([to_decisions(qp, u_w), s_w.ravel()])
                 return x_w, (shift_duals(qp.structure, sol.y) if sol.y is not None else None)
             sol = self.backend.solve(qp, warm=warm)
-        self._uncondensed_first = sol.phase == "unconstrained"
         t3 = time.perf_counter()
         flags = ["rescued"] if sol.phase == "rescue" else []
         if sol.status == "optimal" or sol.status == "inaccurate":

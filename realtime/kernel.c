@@ -778,6 +778,40 @@ int latstab_mpc_dual(int nu, int nc, int soft, int max_iter, double margin, doub
  * (it is then the QP's optimum, with zero slack and multipliers), 1 when a row is violated,
  * -1 when Hvv is not positive definite or a result is not finite.
  * ------------------------------------------------------------------------------------------ */
+/* L (n x n, row major, lower, zeros above) = chol(A); -1 when A is not positive definite */
+static int chol_factor(int n, const double *A, double *L) {
+    for (int i = 0; i < n; ++i) {
+        for (int j = 0; j <= i; ++j) {
+            double acc = A[(size_t)i * n + j];
+            for (int k = 0; k < j; ++k) acc -= L[(size_t)i * n + k] * L[(size_t)j * n + k];
+            if (i == j) {
+                if (!(acc > 0.0) || !isfinite(acc)) return -1;
+                L[(size_t)i * n + i] = sqrt(acc);
+            } else {
+                L[(size_t)i * n + j] = acc / L[(size_t)j * n + j];
+            }
+        }
+        for (int j = i + 1; j < n; ++j) L[(size_t)i * n + j] = 0.0;
+    }
+    return 0;
+}
+
+/* B (n x ncols, row major) <- (L L')^{-1} B for the lower factor L of chol_factor */
+static void chol_solve(int n, const double *L, double *B, int ncols) {
+    for (int c = 0; c < ncols; ++c) {
+        for (int i = 0; i < n; ++i) {          /* L w = b */
+            double acc = B[(size_t)i * ncols + c];
+            for (int k = 0; k < i; ++k) acc -= L[(size_t)i * n + k] * B[(size_t)k * ncols + c];
+            B[(size_t)i * ncols + c] = acc / L[(size_t)i * n + i];
+        }
+        for (int i = n - 1; i >= 0; --i) {     /* L' x = w */
+            double acc = B[(size_t)i * ncols + c];
+            for (int k = i + 1; k < n; ++k) acc -= L[(size_t)k * n + i] * B[(size_t)k * ncols + c];
+            B[(size_t)i * ncols + c] = acc / L[(size_t)i * n + i];
+        }
+    }
+}
+
 typedef void (*potrf_fn)(char *uplo, int *n, double *a, int *lda, int *info);
 
 int latstab_unconstrained(int nu, int nc, const double *Hvv, const double *g, const double *Tv,
@@ -793,30 +827,11 @@ int latstab_unconstrained(int nu, int nc, const double *Hvv, const double *g, co
         if (info != 0) return -1;
         for (int i = 0; i < nu; ++i)
             for (int j = i + 1; j < nu; ++j) L[(size_t)i * nu + j] = 0.0;
-    } else for (int i = 0; i < nu; ++i) {
-        for (int j = 0; j <= i; ++j) {
-            double acc = Hvv[(size_t)i * nu + j];
-            for (int k = 0; k < j; ++k) acc -= L[(size_t)i * nu + k] * L[(size_t)j * nu + k];
-            if (i == j) {
-                if (!(acc > 0.0)) return -1;
-                L[(size_t)i * nu + i] = sqrt(acc);
-            } else {
-                L[(size_t)i * nu + j] = acc / L[(size_t)j * nu + j];
-            }
-        }
-        for (int j = i + 1; j < nu; ++j) L[(size_t)i * nu + j] = 0.0;
+    } else if (chol_factor(nu, Hvv, L) != 0) {
+        return -1;
     }
-    /* L w = -g, L' v = w */
-    for (int i = 0; i < nu; ++i) {
-        double acc = -g[i];
-        for (int k = 0; k < i; ++k) acc -= L[(size_t)i * nu + k] * v[k];
-        v[i] = acc / L[(size_t)i * nu + i];
-    }
-    for (int i = nu - 1; i >= 0; --i) {
-        double acc = v[i];
-        for (int k = i + 1; k < nu; ++k) acc -= L[(size_t)k * nu + i] * v[k];
-        v[i] = acc / L[(size_t)i * nu + i];
-    }
+    for (int i = 0; i < nu; ++i) v[i] = -g[i];
+    chol_solve(nu, L, v, 1);                    /* v = -Hvv^{-1} g */
     double f = constant;
     for (int i = 0; i < nu; ++i) {
         double hv = 0.0;
@@ -874,49 +889,20 @@ int latstab_rollout(int N, int n, int m, int ltv, const double *A, const double 
  * Returns 0 when U meets every input bound and X_1..X_N every state row (hlb <= H x <= hub),
  * so that with zero slack it is the exact-penalty QP's optimum; 1 when a row is violated; -1 when
  * an M is not positive definite, a result is not finite, or out of memory. */
-static int chol_solve(int m, double *M, double *rhs, int ncols) {
-    /* M (m x m, row major) <- its lower Cholesky factor; rhs (m x ncols) <- M^{-1} rhs */
-    for (int j = 0; j < m; ++j) {
-        double d = M[j * m + j];
-        for (int k = 0; k < j; ++k) d -= M[j * m + k] * M[j * m + k];
-        if (!(d > 0.0) || !isfinite(d)) return -1;
-        d = sqrt(d);
-        M[j * m + j] = d;
-        for (int i = j + 1; i < m; ++i) {
-            double acc = M[i * m + j];
-            for (int k = 0; k < j; ++k) acc -= M[i * m + k] * M[j * m + k];
-            M[i * m + j] = acc / d;
-        }
-    }
-    for (int c = 0; c < ncols; ++c) {
-        for (int i = 0; i < m; ++i) {          /* L y = b */
-            double acc = rhs[i * ncols + c];
-            for (int k = 0; k < i; ++k) acc -= M[i * m + k] * rhs[k * ncols + c];
-            rhs[i * ncols + c] = acc / M[i * m + i];
-        }
-        for (int i = m - 1; i >= 0; --i) {     /* L' x = y */
-            double acc = rhs[i * ncols + c];
-            for (int k = i + 1; k < m; ++k) acc -= M[k * m + i] * rhs[k * ncols + c];
-            rhs[i * ncols + c] = acc / M[i * m + i];
-        }
-    }
-    return 0;
-}
-
 int latstab_lq_unconstrained(int N, int n, int m, int c, int ltv, const double *A, const double *B,
                              const double *aff, const double *x0, const double *xref, const double *Q,
                              const double *P, const double *R, const double *H, const double *hlb,
                              const double *hub, const double *ulb, const double *uub,
                              double *U, double *X, double *obj) {
     size_t nn = (size_t)n * n, nm = (size_t)n * m, w1 = (size_t)m * (n + 1);
-    double *buf = malloc(sizeof(double) * ((size_t)N * w1 + 4 * nn + 2 * nm + (size_t)m * m + 4 * (size_t)n
+    double *buf = malloc(sizeof(double) * ((size_t)N * w1 + 4 * nn + 2 * nm + 2 * (size_t)m * m + 4 * (size_t)n
                                            + 2 * (size_t)m + 8));
     if (!buf) return -1;
     double *KK = buf;                     /* N blocks m x (n + 1): [K_k | k_k] */
     double *S = KK + (size_t)N * w1, *Sn = S + nn, *Acl = Sn + nn, *SAcl = Acl + nn;
     double *SB = SAcl + nn, *KR = SB + nm, *M = KR + nm;
     double *q = M + (size_t)m * m, *d = q + n, *t = d + n, *qn = t + n;
-    double *Rk = qn + n, *kk = Rk + m;
+    double *Rk = qn + n, *kk = Rk + m, *Lm = kk + m;          /* Lm: m x m factor of M */
     int rc = 0;
     memcpy(S, P, sizeof(double) * nn);
     ax(n, n, P, xref + (size_t)(N - 1) * n, q);
@@ -939,7 +925,8 @@ int latstab_lq_unconstrained(int N, int n, int m, int c, int ltv, const double *
             for (int l = 0; l < n; ++l) acc += Bk[(size_t)l * m + i] * t[l];
             Kb[i * (n + 1) + n] = acc;
         }
-        if (chol_solve(m, M, Kb, n + 1) != 0) { rc = -1; break; }
+        if (chol_factor(m, M, Lm) != 0) { rc = -1; break; }
+        chol_solve(m, Lm, Kb, n + 1);
         /* Acl = A - B K, d = c - B k */
         for (int i = 0; i < n; ++i) {
             for (int j = 0; j < n; ++j) {
