@@ -44,13 +44,21 @@ class LineRef:
         return -(x - self.x0) * s + (y - self.y0) * c, heading - self.psi
 
 
+#: curvature spacing [1/m] of the trims solved from every start; a trim between two of them
+#: continues from the nearer (one start instead of six)
+ANCHOR_KAPPA = 1e-3
+
+
 @lru_cache(maxsize=8192)
 def _road_trim(p, tire, speed: float, kappa: float, bank: float):
     """The trim of (speed, curvature, bank), shared by every run in this process (a sweep
-    worker runs many); None where the tires cannot hold it."""
+    worker runs many); None where the tires cannot hold it.  Off the anchor curvatures it
+    continues from the nearest anchor's trim, so it does not depend on which trims came before."""
     from vehicle.trim import trim
+    anchor = round(round(kappa / ANCHOR_KAPPA) * ANCHOR_KAPPA, 10)
+    near = None if anchor == kappa else _road_trim(p, tire, speed, anchor, bank)
     try:
-        t = trim(p, tire, speed, bank, kappa)
+        t = trim(p, tire, speed, bank, kappa, near=near)
     except ValueError:
         return None
     return t if abs(t.v_y) < 0.3 * speed else None

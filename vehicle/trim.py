@@ -46,8 +46,13 @@ class Trim:
         return max(abs(a) for a in self.alpha.values())
 
 
-def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0) -> Trim:
-    """Steady cornering (or crabbing) state of the VHS plant; raises if none is found."""
+def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0, near: Trim | None = None) -> Trim:
+    """Steady cornering (or crabbing) state of the VHS plant; raises if none is found.
+
+    ``near``: a trim of the same car, speed and bank at a nearby curvature.  Its root is then the
+    one start (continuation along the stable branch it lies on); the several starts below are tried
+    only when that start does not converge to a root on the stable side of every tire's curve.
+    """
     env = Environment(bank=bank, hold_speed=True)
     names = plant_states(p)
     r = speed * kappa
@@ -73,16 +78,29 @@ def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0) -> Trim:
     lin = [p.l_r * r - speed * alpha_r, 0.0, p.wheelbase * kappa + alpha_f - alpha_r]
     starts = [lin] + [[v0, 0.0, p.wheelbase * kappa] for v0 in (0.0, -0.02 * speed, 0.02 * speed,
                                                                 -0.1 * speed, 0.1 * speed)]
-    best, best_slip, msg = None, np.inf, ""
-    for z0 in starts:
+    def stable_root(z0):
+        """(root, its largest slip angle) from start z0, or (None, message) when fsolve does not
+        converge or the root is on the saturated side of a tire's curve."""
         z, info, ok, msg = fsolve(resid, z0, fprime=jac, full_output=True, xtol=1e-12)
         if ok != 1 or max(abs(v) for v in resid(z)) >= 1e-6:
-            continue
+            return None, msg
         f = corner_forces(state(z), inputs(z), p, tire, env, SCALAR)
         alphas = np.array([f[f"alpha_{w}"] for w in WHEELS])
         stiffness = tire.linearize(alphas, np.zeros(4), np.array([f[f"F_z_{w}"] for w in WHEELS])).c_alpha
-        slip = float(np.abs(alphas).max())
-        if np.all(stiffness > 0) and slip < best_slip - 1e-12:   # the stable side of every tire's curve
+        if not np.all(stiffness > 0):                        # the stable side of every tire's curve
+            return None, msg
+        return z, float(np.abs(alphas).max())
+
+    best, best_slip, msg = None, np.inf, ""
+    if near is not None:
+        z, slip = stable_root([near.v_y, near.phi, near.steer])
+        if z is not None:
+            best, best_slip, starts = z, slip, []
+    for z0 in starts:
+        z, slip = stable_root(z0)
+        if z is None:
+            msg = slip
+        elif slip < best_slip - 1e-12:
             best, best_slip = z, slip
     if best is None:
         raise ValueError(f"no steady state at u = {speed} m/s, bank = {bank} rad, kappa = {kappa} 1/m "

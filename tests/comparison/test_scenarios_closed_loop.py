@@ -58,6 +58,22 @@ def test_line_reference_errors():
     assert e_y == pytest.approx(np.cos(line.psi))
 
 
+def test_road_trims_off_the_anchors_are_the_trims_from_every_start():
+    """The reference's trims between the anchor curvatures continue from the nearer anchor; they are
+    the same roots trim() finds from its every start, in whatever order they are asked for."""
+    from comparison.closed_loop import ANCHOR_KAPPA, _road_trim
+    from vehicle.trim import trim
+    p = V.load_vehicle("dallara_av21")
+    tire = V.make_tire(p)
+    kappas = [round(float(k), 10) for k in np.linspace(-2.7, 3.3, 23) * ANCHOR_KAPPA]
+    _road_trim.cache_clear()
+    for order in (kappas, kappas[::-1]):
+        for kappa in order:
+            cont, full = _road_trim(p, tire, 48.0, kappa, 0.05), trim(p, tire, 48.0, 0.05, kappa)
+            assert (cont.v_y, cont.phi, cont.steer) == pytest.approx((full.v_y, full.phi, full.steer), abs=1e-10)
+        _road_trim.cache_clear()
+
+
 def test_closed_loop_is_deterministic_and_complete():
     sc = load_scenario("dallara_overtake_nominal")
     a = run_closed_loop(sc, "realtime", steps=30)

@@ -1,4 +1,5 @@
 """Trim and oval geometry against closed forms."""
+import dataclasses
 import math
 
 import numpy as np
@@ -137,7 +138,7 @@ def test_trim_is_the_unsaturated_root_up_to_the_tire_limit(vehicle):
     tire = V.make_tire(p)
     speed = 35.0
     limit = p.mu_y * V.GRAVITY / speed**2
-    checked = 0
+    checked, prev = 0, None
     # up to 85 % of mu g / u^2: beyond it the Dallara's Dugoff tires run at over 0.5 rad of slip
     # (no state a car drives in) and the scan's continuation itself stalls
     for kappa in np.linspace(0.05, 0.85, 9) * limit:
@@ -147,8 +148,23 @@ def test_trim_is_the_unsaturated_root_up_to_the_tire_limit(vehicle):
             continue
         root = _scan_steer_root(p, tire, speed, kappa)
         assert root is not None and t.steer == pytest.approx(root, abs=1e-7), (kappa, t.steer, root)
+        if prev is not None:     # continued from the grid's previous trim (a tenth of the limit away)
+            assert trim(p, tire, speed, 0.0, kappa, near=prev).steer == pytest.approx(root, abs=1e-7), kappa
+        prev = t
         checked += 1
     assert checked >= 6
+
+
+def test_trim_continued_from_a_root_on_the_saturated_side_falls_back_to_every_start():
+    """A ``near`` trim on the saturated side of the curve (the BMW's 0.73 rad steer root of the
+    reported case) converges to that root again; trim() refuses it and finds the stable one."""
+    p = V.load_vehicle("commonroad_bmw_320i")
+    tire = V.make_tire(p)
+    saturated = trim(p, tire, 35.0, 0.0, 0.0049)
+    saturated = dataclasses.replace(saturated, steer=0.73, v_y=-0.75 * 35.0 * 0.5)
+    t = trim(p, tire, 35.0, 0.0, 0.0049, near=saturated)
+    root = _scan_steer_root(p, tire, 35.0, 0.0049)
+    assert t.steer == pytest.approx(root, abs=1e-7) and t.max_abs_alpha < 0.1
 
 
 def test_trim_bmw_reported_case():
