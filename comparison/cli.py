@@ -167,6 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (tcp://host:8786)")
     sw.add_argument("--workers", type=V.integer(1, 256), default=None,
                     help="LocalCluster worker processes, 1..256 (default: CPU count)")
+    sw.add_argument("--start-method", choices=("fork", "spawn", "forkserver"), default=None,
+                    help="how LocalCluster workers start: fork (default on Linux: a worker starts with this "
+                         "process's imports), spawn (default elsewhere) or forkserver")
     sw.add_argument("--out", default="results.parquet",
                     help="output Parquet dataset: a folder of part files, read with pandas.read_parquet(folder)")
     sw.add_argument("--plant", type=_plant, default=None, metavar="PLANT",

@@ -31,8 +31,10 @@ sweep.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
+import importlib
 import itertools
 import json
 import os
@@ -463,17 +465,36 @@ def read_results(out) -> pd.DataFrame:
     return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True).sort_values("run_id").reset_index(drop=True)
 
 
+#: what a closed loop of the realtime controller imports as it runs (lazily, so that the command line
+#: starts quickly): a forked worker inherits them instead of importing them before its first run
+RUN_MODULES = ("comparison.closed_loop", "comparison.metrics", "comparison.controllers", "realtime.controller",
+               "vehicle.trim", "vehicle.models.jacobian", "vehicle.disturbance")
+
+#: how a LocalCluster's worker processes start: ``fork`` (Linux's default here), ``spawn`` or ``forkserver``
+START_METHODS = ("fork", "spawn", "forkserver")
+
+
+def default_start_method() -> str:
+    """``fork`` on Linux, where a worker forked from this process starts with its imports (numpy,
+    SciPy, pandas, CasADi and the packages: about 2 s a spawned worker spends before its first run);
+    ``spawn`` elsewhere (macOS's system libraries are not fork-safe)."""
+    import sys
+    return "fork" if sys.platform.startswith("linux") else "spawn"
+
+
 def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = None, progress=None,
-              trajectories: bool = False) -> dict:
+              trajectories: bool = False, start_method: str | None = None) -> dict:
     """Expand, skip what is done, run the rest on Dask, write rows as they arrive.
 
     ``trajectories`` also keeps each run's closed-loop DataFrame as
     ``<out>/_trajectories/<run_id>.parquet`` (written before its row, so a row
-    implies its trajectory).
+    implies its trajectory).  ``start_method`` is how a LocalCluster's workers start
+    (:data:`START_METHODS`, default :func:`default_start_method`); a forked worker
+    already holds the modules a run needs, which are imported here first.
 
     Returns counts: ``{"total", "skipped", "ran", "errors", "diverged"}``.
     """
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import Client, LocalCluster
     spec = load_sweep(sweep) if not isinstance(sweep, dict) else sweep
     out = Path(out)
     from .cli_values import output_dir
@@ -485,39 +506,55 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
               "diverged": 0}
     if not todo:
         return counts
-    cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
-        n = workers or max(1, os.cpu_count() or 1)
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               host="127.0.0.1", silence_logs=40)
-        client = Client(cluster)
-    try:
-        futures = [client.submit(execute_run, r, trajectories, key=f"run-{r['run_id']}", pure=False, retries=2)
-                   for r in todo]
-        for fut in as_completed(futures):
-            traj = None
-            try:
-                row = fut.result()
-                if trajectories:
-                    row, traj = row
-            except Exception as exc:  # noqa: BLE001 - a lost task still gets its row
-                params = next(r for r in todo if f"run-{r['run_id']}" == fut.key)
-                row = {**params, "status": "error", "error": f"{type(exc).__name__}: {exc}"}
-            if traj is not None:
-                write_trajectory(out, row["run_id"], traj)
-            write_row(out, row, schema)
-            counts["ran"] += 1
-            counts["errors"] += row.get("status") == "error"
-            counts["diverged"] += row.get("status") == "diverged"
-            if progress:
-                progress(counts["skipped"] + counts["ran"], counts["total"], row["run_id"])
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    method = start_method or default_start_method()
+    if method not in START_METHODS:
+        raise ValueError(f"start_method: {method!r} is not one of {', '.join(START_METHODS)}")
+    with contextlib.ExitStack() as stack:
+        if scheduler:
+            client = stack.enter_context(Client(scheduler))
+        else:
+            import dask
+            if method == "fork":
+                for module in RUN_MODULES:        # imported once here, inherited by every worker
+                    importlib.import_module(module)
+                # a forked worker also inherits this process's BLAS thread pools (a spawned one is
+                # started with one thread): two workers of two BLAS threads each on two cores ran
+                # each closed loop 1.4x slower
+                from threadpoolctl import threadpool_limits
+                stack.enter_context(threadpool_limits(limits=1))
+            n = workers or max(1, os.cpu_count() or 1)
+            # read whenever a nanny starts its worker: at start-up and at a restart after a kill
+            stack.enter_context(dask.config.set({"distributed.worker.multiprocessing-method": method}))
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1",
+                silence_logs=40))
+            client = stack.enter_context(Client(cluster))
+        _collect(client, todo, out, schema, counts, progress, trajectories)
     return counts
+
+
+def _collect(client, todo: list, out: Path, schema, counts: dict, progress, trajectories: bool) -> None:
+    """Submit the runs to ``client`` and write each row as it arrives (counting into ``counts``)."""
+    from dask.distributed import as_completed
+    futures = [client.submit(execute_run, r, trajectories, key=f"run-{r['run_id']}", pure=False, retries=2)
+               for r in todo]
+    for fut in as_completed(futures):
+        traj = None
+        try:
+            row = fut.result()
+            if trajectories:
+                row, traj = row
+        except Exception as exc:  # noqa: BLE001 - a lost task still gets its row
+            params = next(r for r in todo if f"run-{r['run_id']}" == fut.key)
+            row = {**params, "status": "error", "error": f"{type(exc).__name__}: {exc}"}
+        if traj is not None:
+            write_trajectory(out, row["run_id"], traj)
+        write_row(out, row, schema)
+        counts["ran"] += 1
+        counts["errors"] += row.get("status") == "error"
+        counts["diverged"] += row.get("status") == "diverged"
+        if progress:
+            progress(counts["skipped"] + counts["ran"], counts["total"], row["run_id"])
 
 
 def run(args) -> int:
@@ -529,7 +566,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     try:
         counts = run_sweep(spec, args.out, args.scheduler, args.workers, progress=bar.update,
-                           trajectories=args.trajectories)
+                           trajectories=args.trajectories, start_method=args.start_method)
     except KeyboardInterrupt:
         bar.close()
         done = len(done_ids(Path(args.out)) & {r["run_id"] for r in spec["runs"]})

@@ -21,10 +21,12 @@ def _values(df):
 
 
 def test_ci_sweep_same_rows_with_one_and_two_workers(tmp_path):
+    """One spawned worker (a fresh interpreter each) and two forked ones (this process's copies) give
+    the same rows."""
     spec = load_sweep("ci")
     assert len(spec["runs"]) >= 24
-    one = run_sweep(spec, tmp_path / "one", workers=1)
-    two = run_sweep(spec, tmp_path / "two", workers=2)
+    one = run_sweep(spec, tmp_path / "one", workers=1, start_method="spawn")
+    two = run_sweep(spec, tmp_path / "two", workers=2, start_method="fork")
     assert one["ran"] == two["ran"] == len(spec["runs"]) and one["errors"] == two["errors"] == 0
     a, b = read_results(tmp_path / "one"), read_results(tmp_path / "two")
     pd.testing.assert_frame_equal(_values(a), _values(b))
@@ -32,6 +34,11 @@ def test_ci_sweep_same_rows_with_one_and_two_workers(tmp_path):
     # resuming a finished sweep runs nothing
     again = run_sweep(spec, tmp_path / "two", workers=2)
     assert again["ran"] == 0 and again["skipped"] == len(spec["runs"])
+
+
+def test_unknown_start_method_is_refused_before_a_cluster_starts(tmp_path):
+    with pytest.raises(ValueError, match="start_method: 'thread' is not one of fork, spawn, forkserver"):
+        run_sweep(load_sweep("ci"), tmp_path / "x", workers=1, start_method="thread")
 
 
 def _wait_for_rows(out: Path, n: int, proc, timeout=120):
@@ -98,6 +105,23 @@ def test_trajectories_are_kept_and_the_dataset_reads_with_pandas(tmp_path):
     for rid in rows.run_id:
         traj = pd.read_parquet(tmp_path / "o" / "_trajectories" / f"{rid}.parquet")
         assert len(traj) == 6 and {"t", "r", "r_d", "torque_rl"} <= set(traj.columns)
+
+
+def test_sweep_command_says_what_it_ran_and_what_it_skipped(tmp_path, capsys):
+    """``latstab sweep``'s last line counts the runs written and skipped and their rate; a rerun of a
+    finished sweep runs nothing at 0 runs per minute."""
+    from comparison.cli import main
+    sweep = tmp_path / "tiny.toml"
+    sweep.write_text('name = "tiny"\nscenario = "ev_torque_vectoring"\nsteps = 3\n[grid]\n"controller.N" = [5, 10]\n')
+    out = tmp_path / "o"
+    line = r"tiny: 2 runs, {} already done, {} ran \(0 errors, 0 diverged\) in [0-9.]+ s \(({}) runs/min\); rows in {}$"
+    assert main(["sweep", str(sweep), "--workers", "1", "--out", str(out)]) == 0
+    first = capsys.readouterr().out.strip().splitlines()[-1]
+    m = re.match(line.format(0, 2, "[0-9.]+", re.escape(str(out))), first)
+    assert m and float(m.group(1)) > 0, first
+    assert main(["sweep", str(sweep), "--workers", "1", "--out", str(out)]) == 0
+    again = capsys.readouterr().out.strip().splitlines()[-1]
+    assert re.match(line.format(2, 0, r"0\.0", re.escape(str(out))), again), again
 
 
 def test_failing_run_is_a_row_not_the_end(tmp_path, monkeypatch):
