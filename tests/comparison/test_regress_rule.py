@@ -112,3 +112,28 @@ def test_update_refuses_a_diverged_run_or_a_non_finite_metric():
         _refuse_non_finite("x", ok, {"status": "completed"})           # nothing recorded as missing
     with pytest.raises(ValueError, match="metric rms_e_y is inf"):
         _refuse_non_finite("x", _table([("rms_e_y", np.inf, 1e-6, 1e-4)]), {"status": "completed", "missing": ["RI"]})
+
+
+def test_the_table_is_of_the_steps_asked_for():
+    """``compute`` runs the closed loop for the steps it is given (the final lateral position of a
+    4-step and a 6-step EV run, against the closed loop run directly)."""
+    from comparison.closed_loop import run_closed_loop
+    from comparison.regress import compute
+    from vehicle.scenarios import load_scenario
+    sc = load_scenario("ev_torque_vectoring")
+    for steps in (4, 6):
+        direct = run_closed_loop(sc, "realtime", steps=steps)
+        assert compute("ev_torque_vectoring", steps).value["final_y"] == pytest.approx(direct.y.iloc[-1], abs=1e-12)
+
+
+def test_a_scenario_without_a_table_fails_and_the_next_is_still_checked(tmp_path, capsys):
+    import re
+    from comparison.cli import main
+    gold = str(tmp_path)
+    assert main(["regress", "ev_torque_vectoring", "--steps", "4", "--update", "--golden-dir", gold]) == 0
+    capsys.readouterr()
+    assert main(["regress", "dallara_overtake_nominal", "ev_torque_vectoring", "--steps", "4", "--golden-dir", gold]) == 1
+    out = capsys.readouterr().out
+    assert f"dallara_overtake_nominal: no golden table at {tmp_path / 'dallara_overtake_nominal.csv'}" in out
+    assert re.search(r"\nev_torque_vectoring: \d+ metrics within tolerance\n", out), out
+    assert out.rstrip().endswith("REGRESSION in ['dallara_overtake_nominal']")
