@@ -5,7 +5,7 @@ uniform sample of n of them estimates the whole run's score within about 1.96 sq
 (95 %).  Prints the sampled names that have no verdict yet (to pass to ``mutmut run``), or, with
 ``--report``, the sample's verdicts, its score with that interval, and its survivors.
 
-    python bench/mutation_sample.py --n 700 --seed 2026 > names.txt
+    python bench/mutation_sample.py --n 700 --seed 2026 > names.txt     # the kept sample's unchecked names
     mutmut run --max-children 2 $(cat names.txt)
     python bench/mutation_sample.py --n 700 --seed 2026 --report
 """
@@ -20,13 +20,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mutation_summary import verdicts  # noqa: E402
 
 
+def kept(seed: int) -> Path:
+    """The file that keeps the names of seed's sample (``--draw`` writes it)."""
+    return Path(__file__).resolve().parent / f"mutation_sample_{seed}.txt"
+
+
+def draw(n: int, seed: int) -> list:
+    """n mutant names drawn uniformly without replacement from those mutmut generated (sorted first,
+    so the draw depends on the seed and the generated mutants only)."""
+    names = sorted(verdicts())
+    return sorted(random.Random(seed).sample(names, min(n, len(names))))
+
+
 def sample(n: int, seed: int) -> dict:
-    """{name: verdict} of n mutants drawn uniformly without replacement (names sorted first, so the
-    draw depends on the seed and the generated mutants only)."""
+    """{name: verdict} of seed's sample: the names kept in :func:`kept` when it exists (a later draw
+    would move as soon as an edited function gains or loses a mutant), else a new draw of n.  A kept
+    name whose function now has fewer mutants is "gone"."""
     v = verdicts()
-    names = sorted(v)
-    chosen = random.Random(seed).sample(names, min(n, len(names)))
-    return {name: v[name] for name in sorted(chosen)}
+    path = kept(seed)
+    names = path.read_text().split() if path.exists() else draw(n, seed)
+    return {name: v.get(name, "gone") for name in names}
 
 
 def main():
@@ -34,7 +47,10 @@ def main():
     ap.add_argument("--n", type=int, default=700)
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--report", action="store_true", help="the sample's verdicts instead of names to run")
+    ap.add_argument("--draw", action="store_true", help="draw the sample anew and keep its names (bench/)")
     args = ap.parse_args()
+    if args.draw:
+        kept(args.seed).write_text("\n".join(draw(args.n, args.seed)) + "\n")
     s = sample(args.n, args.seed)
     if not args.report:
         print("\n".join(name for name, verdict in s.items() if verdict == "not checked"))

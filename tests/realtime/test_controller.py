@@ -362,3 +362,29 @@ def test_an_inaccurate_answer_is_applied_and_flagged_not_replaced(monkeypatch):
     from realtime.qp import build_qp
     exact = real(build_qp(out.problem, K=mpc._K))          # the same QP solved again: the plan is its answer
     assert np.allclose(out.plan_u, exact.u, atol=1e-12)
+
+
+def test_a_non_finite_answer_is_replaced_and_no_longer_called_inaccurate(monkeypatch):
+    """An answer marked inaccurate whose inputs are not finite is not applied: the step falls back to
+    the shifted previous plan, says so, and drops the ``inaccurate`` flag (no solver answer is used);
+    when the fallback is not finite either, the command is all zero."""
+    import dataclasses as dc
+    p, s, x = _dallara_case(r0=0.1)
+    mpc = RealtimeMPC(p, s)
+    first = mpc.step(x, np.zeros(8), np.zeros(6))
+    monkeypatch.setattr(mpc.backend, "solve_uncondensed", lambda *a, **k: None)
+    real = mpc.backend.solve
+
+    def nan_answer(qp, warm=None):
+        sol = real(qp, warm=warm)
+        return dc.replace(sol, status="inaccurate", u=np.full_like(sol.u, np.nan), x=None)
+    monkeypatch.setattr(mpc.backend, "solve", nan_answer)
+    out = mpc.step(x, first.command, np.zeros(6))
+    assert out.status == "error" and out.flags.count("fallback") == 1 and "inaccurate" not in out.flags
+    def commands(step):       # the absolute actuator commands of a step's plan
+        return step.problem.W0 + step.problem.increments(step.plan_u) @ step.problem.G.T
+    assert np.allclose(commands(out)[:-1], commands(first)[1:], atol=1e-12) and np.isfinite(out.command).all()
+    assert "not finite" in out.message
+    monkeypatch.setattr(mpc, "_fallback", lambda problem: np.full((problem.N, problem.m), np.nan))
+    last = mpc.step(x, out.command, np.zeros(6))
+    assert np.array_equal(last.plan_u, np.zeros_like(last.plan_u)) and "fallback" in last.flags

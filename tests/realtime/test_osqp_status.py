@@ -89,3 +89,28 @@ def test_a_reused_osqp_solver_takes_the_new_bounds():
     assert got.status == alone.status == "optimal"
     assert np.allclose(got.z, alone.z, atol=1e-6)
     assert np.abs(got.z - before.z).max() > 1e-3           # the halved bounds moved the answer
+
+
+def test_a_budget_stop_near_the_optimum_is_inaccurate_and_far_from_it_max_iter():
+    """OSQP stopped by a budget of 3 iterations, started ever farther from the QP's optimum: near it
+    OSQP calls the point solved; farther out, within ten times its tolerances, OSQP itself says
+    "solved inaccurate" (the full QP's answer is then ``inaccurate``: used and flagged); far out it is
+    ``max_iter``, and the point fails the widened tolerance test too.  (So in OSQP 1.x the
+    controller's own near-tolerance test at the budget finds what OSQP already reports.)"""
+    from realtime.osqp_solver import OSQPSolver
+    from tests.realtime.test_dual_active_set import _random_qp
+    qp = _random_qp(3)
+    exact = OSQPSolver(eps_abs=1e-10, eps_rel=1e-10, max_iter=20000, time_limit=None).solve_soft(qp, None, None, 20000)
+    assert exact.status == "optimal"
+    budget = OSQPSolver(eps_abs=1e-5, eps_rel=1e-5, max_iter=3, time_limit=None)
+    budget.settings.update(polishing=False, adaptive_rho=False)
+    direction = np.random.default_rng(1).normal(size=exact.z.shape)
+    seen = {}
+    for t in np.geomspace(1e-7, 1.0, 60):
+        sol = budget.solve_soft(qp, exact.z + t * direction, exact.y, 3)
+        seen.setdefault((sol.raw_status, sol.status), t)
+        if sol.raw_status == "maximum iterations reached":
+            assert sol.status == "max_iter" and not budget.near_tolerance(qp, sol.z, sol.y), t
+    order = [seen.get(k, np.nan) for k in (("solved", "optimal"), ("solved inaccurate", "inaccurate"),
+                                            ("maximum iterations reached", "max_iter"))]
+    assert order[0] < order[1] < order[2], seen

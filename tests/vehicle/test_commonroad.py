@@ -188,3 +188,33 @@ def test_adapter_steps_measures_and_limits_as_the_library_would(kind):
         v, beta = x[3], x[6]
         assert beta != 0.0
         assert plant._f(x, x[2])[3] == pytest.approx(plant.k_v * (plant.speed - v * math.cos(beta)), rel=1e-12)
+
+
+def test_mb_report_is_what_the_librarys_own_tire_calls_receive(steady_turns, monkeypatch):
+    """The multi-body report restates vehicle_dynamics_mb's wheel kinematics: its slip angle, slip,
+    camber and load per wheel, and the lateral force, are the arguments and result of the library's
+    own formula_lateral_comb calls (recorded while it computes its derivative), in ISO signs and
+    wheel names (CommonRoad's left is latstab's right)."""
+    import vehiclemodels.utils.tire_model as tm
+    from vehiclemodels.vehicle_dynamics_mb import vehicle_dynamics_mb
+    plant, x, _ = steady_turns["commonroad-mb"]
+    x = np.array(x, float)
+    x[10] += 0.4                                   # side-slip velocity
+    x[23:27] *= (1.02, 0.99, 1.01, 0.97)           # wheel speeds off the rolling speed: nonzero slips
+    calls, real = [], tm.formula_lateral_comb
+
+    def record(kappa, alpha, gamma, mu_y, F_z, F0_y, p):
+        out = real(kappa, alpha, gamma, mu_y, F_z, F0_y, p)
+        calls.append((kappa, alpha, F_z, out))
+        return out
+    monkeypatch.setattr(tm, "formula_lateral_comb", record)
+    vehicle_dynamics_mb(list(x), [0.0, 0.0], plant.p)
+    monkeypatch.setattr(tm, "formula_lateral_comb", real)
+    assert len(calls) == 4
+    rep = plant.report(x)
+    for (kappa, alpha, F_z, F_y), wheel in zip(calls, ("fr", "fl", "rr", "rl")):   # LF, RF, LR, RR
+        assert rep[f"alpha_{wheel}"] == pytest.approx(-alpha, rel=1e-12, abs=1e-15), wheel
+        assert rep[f"sigma_{wheel}"] == pytest.approx(-kappa, rel=1e-12, abs=1e-15), wheel
+        assert rep[f"F_z_{wheel}"] == pytest.approx(F_z, rel=1e-12), wheel
+        assert rep[f"F_y_{wheel}"] == pytest.approx(F_y, rel=1e-12), wheel
+    assert len({round(rep[f"alpha_{w}"], 9) for w in ("fl", "fr", "rl", "rr")}) == 4   # every wheel its own
