@@ -153,12 +153,15 @@ def test_failing_run_is_a_row_not_the_end(tmp_path, monkeypatch):
     ('scenario = "dallara_overtake_nominal"\n[grid]\n"controller.horizon" = [1]\n', "controller.horizon"),
     ('scenario = "dallara_overtake_nominal"\n[random]\nn = 0\n', "random.n"),
     ('scenario = "dallara_overtake_nominal"\ncontrollers = ["fast"]\n', "controllers[0]"),
+    ('scenario = "dallara_overtake_nominal"\nplant = "warp-drive"\n', "plant"),
 ])
 def test_bad_sweep_files(tmp_path, text, key):
+    """Each refusal names the file and the key."""
     path = tmp_path / "s.toml"
     path.write_text(text)
-    with pytest.raises(SweepFileError, match=re.escape(f"'{key}'")):
+    with pytest.raises(SweepFileError, match=re.escape(f"'{key}'")) as exc:
         load_sweep(path)
+    assert str(path) in str(exc.value)
 
 
 def test_sweep_on_a_running_cluster_by_address(tmp_path):

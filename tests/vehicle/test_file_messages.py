@@ -1,0 +1,64 @@
+"""Refusals that say what they refuse: the closest known key suggested inside a tagged union, the
+underscore rule of the suggestion, a plant step's time, and a vehicle file written
+from a source text with quotes in it."""
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import vehicle as V
+from vehicle.scenarios import ScenarioFileError, load_scenario
+from vehicle.schemas import suggest
+
+SCENARIOS = Path(str(resources.files("latstab_data"))) / "scenarios"
+
+
+def _refusal(tmp_path, name: str, old: str, new: str) -> str:
+    text = (SCENARIOS / f"{name}.toml").read_text()
+    assert old in text
+    f = tmp_path / "s.toml"
+    f.write_text(text.replace(old, new, 1))
+    with pytest.raises(ScenarioFileError) as err:
+        load_scenario(f)
+    return str(err.value)
+
+
+def test_a_misspelled_oval_key_is_matched_among_the_ovals_keys(tmp_path):
+    """The reference is a tagged union: its kind picks the member whose keys are suggested."""
+    msg = _refusal(tmp_path, "oval_45", 'kind = "oval"', 'kind = "oval"\nbank_trun = 0.3')
+    assert "'reference.bank_trun'" in msg and "did you mean 'bank_turn'" in msg, msg
+
+
+def test_a_key_that_differs_only_in_its_underscores_is_the_suggestion():
+    """'Cal_phaf' is C_alpha_f without its underscores and one placed elsewhere; by spelling alone
+    'Calphafx' is closer."""
+    assert suggest("Cal_phaf", ["Calphafx", "C_alpha_f"]) == " (did you mean 'C_alpha_f'?)"
+    assert suggest("calphafx", ["Calphafx", "C_alpha_f"]) == " (did you mean 'Calphafx'?)"
+    assert suggest("zzz", ["Calphafx", "C_alpha_f"]) == ""
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.05, float("nan")])
+def test_a_plant_step_needs_a_positive_time(dallara, dt):
+    plant = V.Plant(dallara, V.make_tire(dallara))
+    x = plant.state_vector(u=50.0)
+    with pytest.raises(ValueError, match=f"dt must be a positive time in s, got {dt!r}"):
+        plant.step(x, np.zeros(8), dt)
+
+
+def test_a_vehicle_file_from_a_quoted_source_is_valid_toml(monkeypatch):
+    """A parameter's source text with double quotes in it is written with single quotes, and the
+    file reads back with every value and source."""
+    import vehicle.commonroad_vehicle as cv
+    real = cv.commonroad_entries
+
+    def quoted(vehicle):
+        e = dict(real(vehicle))
+        value, unit, _ = e["m"]
+        e["m"] = (value, unit, 'CommonRoad "parameters_vehicle2" m')
+        return e
+    monkeypatch.setattr(cv, "commonroad_entries", quoted)
+    doc = tomllib.loads(cv.commonroad_vehicle_toml("bmw_320i"))
+    assert doc["m"]["source"] == "CommonRoad 'parameters_vehicle2' m"
+    assert doc["m"]["value"] == real("bmw_320i")["m"][0]
