@@ -219,3 +219,37 @@ def test_resume_after_a_kill_at_each_point_of_a_runs_life(tmp_path):
         pd.testing.assert_frame_equal(pd.read_parquet(out / "_trajectories" / f"{rid}.parquet").drop(
             columns=["solve_time", "step_time"]), pd.read_parquet(traj(rid)).drop(columns=["solve_time", "step_time"]))
     assert not list(out.glob(".part-*")) and not list((out / "_trajectories").glob(f".{ids[4]}*"))
+
+
+def test_a_run_executed_here_is_the_closed_loop_it_names(tmp_path):
+    """execute_run in this process (a worker runs the same function): its row's metrics are those of
+    the closed loop of its parameters run directly, on its plant, with its plant's model error; a
+    bad run is an error row naming the exception."""
+    from comparison.closed_loop import run_closed_loop
+    from comparison.metrics import trajectory_metrics
+    from comparison.sweep import apply_params, execute_run
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('scenario = "dallara_overtake_nominal"\nsteps = 4\nplant = "latstab-python"\n'
+                     '[fixed]\n"model_error.C_alpha" = 0.9\n"controller.N" = 10\n')
+    params = load_sweep(sweep)["runs"][0]
+    row = execute_run(params)
+    assert row["status"] == "ok" and row["error"] == "" and row["plant"] == "latstab-python"
+    sc, plant_vehicle = apply_params(params)
+    assert plant_vehicle.C_alpha == pytest.approx(0.9 * sc.vehicle.C_alpha)
+    df = run_closed_loop(sc, "realtime", steps=4, plant_params=plant_vehicle, plant="latstab-python")
+    direct = trajectory_metrics(df, sc)
+    for key in ("rms_e_y", "max_abs_alpha", "final_y", "max_abs_RI"):
+        assert row[key] == pytest.approx(direct[key], rel=1e-12, abs=1e-15), key
+    assert row[TIMING_PREFIX + "step_p50_ms"] > 0 and row[TIMING_PREFIX + "step_max_ms"] >= row[TIMING_PREFIX + "step_p50_ms"]
+    bad = execute_run({**params, "controller": "no-such-controller"})
+    assert bad["status"] == "error" and bad["error"].startswith("ValueError: ")
+    # the row's plant is the one run: CommonRoad's single-track model, not the scenario's own
+    sweep.write_text('scenario = "dallara_overtake_nominal"\nsteps = 4\nplant = "commonroad-st"\n'
+                     '[fixed]\n"controller.N" = 10\n')
+    params = load_sweep(sweep)["runs"][0]
+    row = execute_run(params)
+    sc, _ = apply_params(params)
+    cr = trajectory_metrics(run_closed_loop(sc, "realtime", steps=4, plant="commonroad-st"), sc)
+    own = trajectory_metrics(run_closed_loop(sc, "realtime", steps=4), sc)
+    assert row["status"] == "ok" and row["final_y"] == pytest.approx(cr["final_y"], rel=1e-12)
+    assert abs(cr["final_y"] - own["final_y"]) > 1e-9

@@ -74,3 +74,15 @@ def test_pure_yaw_gives_slip_from_the_lever_arms_and_the_track():
     assert f["M_Z"] == pytest.approx(C_A * sum(pos[wh][0] * alpha[wh] for wh in pos), rel=1e-12)
     # the outer (right, in a left turn) wheels see less slip: their centres move faster
     assert abs(alpha["fr"]) < abs(alpha["fl"]) and abs(alpha["rr"]) < abs(alpha["rl"])
+
+
+def test_rotating_the_corner_columns_is_multiplying_by_the_rotation_blocks():
+    """rotate_corner_columns(M, steer) = M L_w, L_w the block diagonal of each wheel's 2-D rotation
+    (formed explicitly by rotation_blocks), for four different steers; L_w is orthogonal."""
+    from vehicle.models.common import rotate_corner_columns, rotation_blocks
+    M = np.random.default_rng(4).normal(size=(5, 8))
+    steer = np.array([0.3, -0.2, 0.05, 0.0])
+    L = rotation_blocks(steer)
+    assert np.allclose(L @ L.T, np.eye(8), atol=1e-15)
+    assert np.allclose(L[0:2, 0:2], [[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]], atol=1e-15)
+    assert np.allclose(rotate_corner_columns(M, steer), M @ L, atol=1e-14)
