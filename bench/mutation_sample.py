@@ -10,6 +10,7 @@ uniform sample of n of them estimates the whole run's score within about 1.96 sq
     python bench/mutation_sample.py --n 700 --seed 2026 --report
 """
 import argparse
+import json
 import math
 import random
 import sys
@@ -17,7 +18,7 @@ from collections import Counter
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mutation_summary import verdicts  # noqa: E402
+from mutation_summary import ROOT, verdicts  # noqa: E402
 
 
 def kept(seed: int) -> Path:
@@ -32,14 +33,57 @@ def draw(n: int, seed: int) -> list:
     return sorted(random.Random(seed).sample(names, min(n, len(names))))
 
 
+def _function(name: str) -> str:
+    return name.rsplit("__mutmut_", 1)[0]
+
+
+def _function_hashes() -> dict:
+    """mutmut's hash of each mutated function's source, as of its last run."""
+    stats = ROOT / "mutants" / "mutmut-stats.json"
+    return json.loads(stats.read_text()).get("function_hashes", {}) if stats.exists() else {}
+
+
+def _snapshot_path(seed: int) -> Path:
+    return kept(seed).with_suffix(".verdicts.json")
+
+
+def _read_snapshot(seed: int) -> dict:
+    path = _snapshot_path(seed)
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def snapshot(seed: int) -> int:
+    """Keep the sample's decided verdicts, each with the hash of its function's source, beside the
+    names (merged into what is kept: a newer verdict replaces an older one).  Returns how many."""
+    names = kept(seed).read_text().split()
+    v, fh, snap = verdicts(), _function_hashes(), _read_snapshot(seed)
+    for name in names:
+        if v.get(name, "not checked") not in ("not checked", "gone"):
+            snap[name] = {"verdict": v[name], "function_hash": fh.get(_function(name))}
+    _snapshot_path(seed).write_text(json.dumps(dict(sorted(snap.items())), indent=1) + "\n")
+    return len(snap)
+
+
 def sample(n: int, seed: int) -> dict:
     """{name: verdict} of seed's sample: the names kept in :func:`kept` when it exists (a later draw
     would move as soon as an edited function gains or loses a mutant), else a new draw of n.  A kept
-    name whose function now has fewer mutants is "gone"."""
-    v = verdicts()
+    name whose function now has fewer mutants is "gone".
+
+    mutmut forgets the verdicts of every function an edited test file reaches (an edited test could
+    have been weakened).  Where it has, a name's kept verdict (:func:`snapshot`) stands in, but only
+    while its function's source is the one it was judged on (the same hash); without a ``mutants/``
+    folder the kept verdicts are the report."""
+    v, fh, snap = verdicts(), _function_hashes(), _read_snapshot(seed)
     path = kept(seed)
     names = path.read_text().split() if path.exists() else draw(n, seed)
-    return {name: v.get(name, "gone") for name in names}
+    out = {}
+    for name in names:
+        cur = v.get(name, "gone") if v else "not checked"
+        old = snap.get(name)
+        if cur == "not checked" and old and (not v or (old["function_hash"] and old["function_hash"] == fh.get(_function(name)))):
+            cur = old["verdict"]
+        out[name] = cur
+    return out
 
 
 def main():
@@ -48,9 +92,14 @@ def main():
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--report", action="store_true", help="the sample's verdicts instead of names to run")
     ap.add_argument("--draw", action="store_true", help="draw the sample anew and keep its names (bench/)")
+    ap.add_argument("--snapshot", action="store_true",
+                    help="keep the sample's decided verdicts (bench/), before a run that edited tests reset them")
     args = ap.parse_args()
     if args.draw:
         kept(args.seed).write_text("\n".join(draw(args.n, args.seed)) + "\n")
+    if args.snapshot:
+        print(f"{snapshot(args.seed)} verdicts kept in {_snapshot_path(args.seed)}")
+        return
     s = sample(args.n, args.seed)
     if not args.report:
         print("\n".join(name for name, verdict in s.items() if verdict == "not checked"))
