@@ -154,6 +154,8 @@ def test_failing_run_is_a_row_not_the_end(tmp_path, monkeypatch):
     ('scenario = "dallara_overtake_nominal"\n[random]\nn = 0\n', "random.n"),
     ('scenario = "dallara_overtake_nominal"\ncontrollers = ["fast"]\n', "controllers[0]"),
     ('scenario = "dallara_overtake_nominal"\nplant = "warp-drive"\n', "plant"),
+    ('scenario = "dallara_overtake_nominal"\n[grid]\n"model_error.mass" = [1.0]\n', "model_error.mass"),
+    ('scenario = "dallara_overtake_nominal"\n[grid]\n"run.speed" = [45.0, 0.5]\n', "grid.run.speed[1]"),
 ])
 def test_bad_sweep_files(tmp_path, text, key):
     """Each refusal names the file and the key."""

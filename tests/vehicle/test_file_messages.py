@@ -69,3 +69,14 @@ def test_a_plant_option_of_the_wrong_type_is_refused(tmp_path, value, shown):
     """A boolean is not a time constant (True would pass the range check as 1), nor is a string."""
     msg = _refusal(tmp_path, "bmw_double_lane_change", "steer_time_constant = 0.02", f"steer_time_constant = {value}")
     assert msg.endswith(f"field 'plant.steer_time_constant': must be float, got {shown}"), msg
+
+
+def test_a_vehicle_file_without_heights_says_it_gave_none(tmp_path):
+    """Two of h_cg, h_s and h_ra are needed; a file with none of them is told so, by name."""
+    import re
+    src = (Path(str(resources.files("latstab_data"))) / "vehicles" / "dallara_av21.toml").read_text()
+    text = re.sub(r"^(h_ra|h_s|h_cg) .*\n", "", src, flags=re.M)
+    f = tmp_path / "v.toml"
+    f.write_text(text)
+    with pytest.raises(V.VehicleFileError, match=r"give exactly two of h_cg, h_s, h_ra \(got none\)"):
+        V.load_vehicle(f)
