@@ -155,6 +155,7 @@ def test_failing_run_is_a_row_not_the_end(tmp_path, monkeypatch):
     ('scenario = "dallara_overtake_nominal"\ncontrollers = ["fast"]\n', "controllers[0]"),
     ('scenario = "dallara_overtake_nominal"\nplant = "warp-drive"\n', "plant"),
     ('scenario = "dallara_overtake_nominal"\n[grid]\n"model_error.mass" = [1.0]\n', "model_error.mass"),
+    ('scenario = "dallara_overtake_nominal"\n[random]\nseed = 1\n"run.speed" = [45.0, 50.0]\n', "random.n"),
     ('scenario = "dallara_overtake_nominal"\n[grid]\n"run.speed" = [45.0, 0.5]\n', "grid.run.speed[1]"),
 ])
 def test_bad_sweep_files(tmp_path, text, key):
@@ -164,6 +165,13 @@ def test_bad_sweep_files(tmp_path, text, key):
     with pytest.raises(SweepFileError, match=re.escape(f"'{key}'")) as exc:
         load_sweep(path)
     assert str(path) in str(exc.value)
+
+
+def test_model_error_on_a_commonroad_plant_names_that_plant(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('scenario = "dallara_overtake_nominal"\nplant = "commonroad-st"\n[fixed]\n"model_error.C_alpha" = 0.9\n')
+    with pytest.raises(SweepFileError, match="changes the latstab plant's vehicle; the plant here is commonroad-st$"):
+        load_sweep(path)
 
 
 def test_sweep_on_a_running_cluster_by_address(tmp_path):

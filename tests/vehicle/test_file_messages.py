@@ -80,3 +80,13 @@ def test_a_vehicle_file_without_heights_says_it_gave_none(tmp_path):
     f.write_text(text)
     with pytest.raises(V.VehicleFileError, match=r"give exactly two of h_cg, h_s, h_ra \(got none\)"):
         V.load_vehicle(f)
+
+
+def test_one_axle_stiffness_alone_is_refused_naming_the_file(tmp_path):
+    import re
+    src = (Path(str(resources.files("latstab_data"))) / "vehicles" / "commonroad_bmw_320i.toml").read_text()
+    f = tmp_path / "v.toml"
+    f.write_text(re.sub(r"^C_alpha_r .*\n", "", src, flags=re.M))
+    with pytest.raises(V.VehicleFileError) as err:
+        V.load_vehicle(f)
+    assert str(err.value) == f"{f}: field 'C_alpha_f': give both C_alpha_f and C_alpha_r (per axle), or neither"
