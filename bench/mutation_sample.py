@@ -71,8 +71,9 @@ def sample(n: int, seed: int) -> dict:
 
     mutmut forgets the verdicts of every function an edited test file reaches (an edited test could
     have been weakened).  Where it has, a name's kept verdict (:func:`snapshot`) stands in, but only
-    while its function's source is the one it was judged on (the same hash); without a ``mutants/``
-    folder the kept verdicts are the report."""
+    while its function's source is the one it was judged on (the same hash); so does a kill found
+    later on a subset of the tests (``mutation_subset.py``, with tests added since) over a survival;
+    without a ``mutants/`` folder the kept verdicts are the report."""
     v, fh, snap = verdicts(), _function_hashes(), _read_snapshot(seed)
     path = kept(seed)
     names = path.read_text().split() if path.exists() else draw(n, seed)
@@ -80,7 +81,9 @@ def sample(n: int, seed: int) -> dict:
     for name in names:
         cur = v.get(name, "gone") if v else "not checked"
         old = snap.get(name)
-        if cur == "not checked" and old and (not v or (old["function_hash"] and old["function_hash"] == fh.get(_function(name)))):
+        same_source = old and (not v or (old["function_hash"] and old["function_hash"] == fh.get(_function(name))))
+        later_kill = old and old.get("judged_on") == "subset" and old["verdict"] == "killed"
+        if same_source and (cur == "not checked" or (later_kill and cur in ("survived", "no tests"))):
             cur = old["verdict"]
         out[name] = cur
     return out

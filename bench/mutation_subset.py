@@ -50,11 +50,12 @@ def main():
     names = [n for n, v in sample(0, args.seed).items() if v == "not checked"] if args.unchecked else args.names
     if not names:
         raise SystemExit("give mutant names, or --unchecked")
-    fh, snap = _function_hashes(), _read_snapshot(args.seed)
+    fh = _function_hashes()
     with ThreadPoolExecutor(max_workers=2) as pool:
         for name, (verdict, secs) in zip(names, pool.map(lambda n: judge(n, tests, args.timeout), names)):
             print(f"{verdict:>18}  {secs:6.1f} s  {name}", flush=True)
-            if verdict == "killed":
+            if verdict == "killed":      # read, add, write at once: another judge may have written since
+                snap = _read_snapshot(args.seed)
                 snap[name] = {"verdict": "killed", "function_hash": fh.get(_function(name)), "judged_on": "subset"}
                 _snapshot_path(args.seed).write_text(json.dumps(dict(sorted(snap.items())), indent=1) + "\n")
 
