@@ -81,11 +81,10 @@ def test_killed_worker_loses_no_row(tmp_path):
     import psutil
     out = tmp_path / "res"
     proc = _start_sweep(out, workers=2, rows=3)
-    # the Dask worker processes (they retitle themselves "dask worker [address]"; spawn_main before
-    # that), not multiprocessing's resource tracker
+    # the Dask worker processes: every child but multiprocessing's resource tracker (a forked worker
+    # keeps the sweep's command line until it retitles itself "dask worker [address]")
     workers = [c for c in psutil.Process(proc.pid).children(recursive=True)
-               if ("dask worker" in " ".join(c.cmdline()) or "spawn_main" in " ".join(c.cmdline()))
-               and "resource_tracker" not in " ".join(c.cmdline())]
+               if "resource_tracker" not in " ".join(c.cmdline())]
     assert len(workers) == 2, [c.cmdline() for c in workers]
     victim = workers[0]
     victim.kill()
@@ -165,6 +164,11 @@ def test_bad_sweep_files(tmp_path, text, key):
     with pytest.raises(SweepFileError, match=re.escape(f"'{key}'")) as exc:
         load_sweep(path)
     assert str(path) in str(exc.value)
+
+
+def test_a_missing_sweep_file_is_refused_by_name(tmp_path):
+    with pytest.raises(SweepFileError, match=re.escape(f"{tmp_path / 'none.toml'}: file not found")):
+        load_sweep(tmp_path / "none.toml")
 
 
 def test_model_error_on_a_commonroad_plant_names_that_plant(tmp_path):
