@@ -52,6 +52,10 @@ def _read_snapshot(seed: int) -> dict:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
+def _write_snapshot(seed: int, snap: dict) -> None:
+    _snapshot_path(seed).write_text(json.dumps(dict(sorted(snap.items())), indent=1) + "\n")
+
+
 def snapshot(seed: int) -> int:
     """Keep the sample's decided verdicts, each with the hash of its function's source, beside the
     names (merged into what is kept: a newer verdict replaces an older one).  Returns how many."""
@@ -60,7 +64,7 @@ def snapshot(seed: int) -> int:
     for name in names:
         if v.get(name, "not checked") not in ("not checked", "gone"):
             snap[name] = {"verdict": v[name], "function_hash": fh.get(_function(name))}
-    _snapshot_path(seed).write_text(json.dumps(dict(sorted(snap.items())), indent=1) + "\n")
+    _write_snapshot(seed, snap)
     return len(snap)
 
 

@@ -10,7 +10,6 @@ stopping at the first failure; kills are kept with the sample's verdicts (``muta
     python bench/mutation_subset.py --unchecked --tests tests/vehicle tests/comparison/test_bad_inputs.py
 """
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -19,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mutation_sample import _function, _function_hashes, _read_snapshot, _snapshot_path, sample  # noqa: E402
+from mutation_sample import _function, _function_hashes, _read_snapshot, _write_snapshot, sample  # noqa: E402
 from mutation_summary import ROOT  # noqa: E402
 
 #: pytest options of [tool.mutmut]'s selection that a subset keeps
@@ -57,7 +56,7 @@ def main():
             if verdict == "killed":      # read, add, write at once: another judge may have written since
                 snap = _read_snapshot(args.seed)
                 snap[name] = {"verdict": "killed", "function_hash": fh.get(_function(name)), "judged_on": "subset"}
-                _snapshot_path(args.seed).write_text(json.dumps(dict(sorted(snap.items())), indent=1) + "\n")
+                _write_snapshot(args.seed, snap)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ import os
 import sys
 
 from . import cli_values as V
-from .names import CONTROLLERS, PLANTS
+from .names import CONTROLLERS, PLANTS, START_METHODS
 from vehicle.problem import LINEARIZATIONS
 
 
@@ -167,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (tcp://host:8786)")
     sw.add_argument("--workers", type=V.integer(1, 256), default=None,
                     help="LocalCluster worker processes, 1..256 (default: CPU count)")
-    sw.add_argument("--start-method", choices=("fork", "spawn", "forkserver"), default=None,
+    sw.add_argument("--start-method", choices=START_METHODS, default=None,
                     help="how LocalCluster workers start: fork (default on Linux: a worker starts with this "
                          "process's imports), spawn (default elsewhere) or forkserver")
     sw.add_argument("--out", default="results.parquet",

@@ -10,3 +10,7 @@ CONTROLLERS = ("realtime", "realtime-trajectory", "realtime-qpoases", "realtime-
 #: Plant kinds by name (:func:`comparison.plants.make_plant`); a user's plant is ``module:attr``.
 #: ``latstab-python`` is latstab's plant integrated in Python floats: the oracle of its compiled engine.
 PLANTS = ("latstab", "latstab-python", "commonroad-mb", "commonroad-std", "commonroad-st")
+
+#: How a sweep's LocalCluster workers start (:func:`comparison.sweep.run_sweep`): ``fork`` is the
+#: default on Linux, ``spawn`` elsewhere.
+START_METHODS = ("fork", "spawn", "forkserver")

@@ -38,6 +38,7 @@ import importlib
 import itertools
 import json
 import os
+import sys
 import time
 import tomllib
 from pathlib import Path
@@ -49,6 +50,8 @@ import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field
 
 from vehicle.schemas import MAX_STEPS, suggest
+
+from .names import START_METHODS
 
 TIMING_PREFIX = "timing_"
 _KEY_KINDS = ("run", "controller", "model_error")
@@ -470,15 +473,10 @@ def read_results(out) -> pd.DataFrame:
 RUN_MODULES = ("comparison.closed_loop", "comparison.metrics", "comparison.controllers", "realtime.controller",
                "vehicle.trim", "vehicle.models.jacobian", "vehicle.disturbance")
 
-#: how a LocalCluster's worker processes start: ``fork`` (Linux's default here), ``spawn`` or ``forkserver``
-START_METHODS = ("fork", "spawn", "forkserver")
-
-
 def default_start_method() -> str:
     """``fork`` on Linux, where a worker forked from this process starts with its imports (numpy,
     SciPy, pandas, CasADi and the packages: about 2 s a spawned worker spends before its first run);
     ``spawn`` elsewhere (macOS's system libraries are not fork-safe)."""
-    import sys
     return "fork" if sys.platform.startswith("linux") else "spawn"
 
 
@@ -489,7 +487,7 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
     ``trajectories`` also keeps each run's closed-loop DataFrame as
     ``<out>/_trajectories/<run_id>.parquet`` (written before its row, so a row
     implies its trajectory).  ``start_method`` is how a LocalCluster's workers start
-    (:data:`START_METHODS`, default :func:`default_start_method`); a forked worker
+    (:data:`comparison.names.START_METHODS`, default :func:`default_start_method`); a forked worker
     already holds the modules a run needs, which are imported here first.
 
     Returns counts: ``{"total", "skipped", "ran", "errors", "diverged"}``.

@@ -79,27 +79,27 @@ def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0, near: Tri
     starts = [lin] + [[v0, 0.0, p.wheelbase * kappa] for v0 in (0.0, -0.02 * speed, 0.02 * speed,
                                                                 -0.1 * speed, 0.1 * speed)]
     def stable_root(z0):
-        """(root, its largest slip angle) from start z0, or (None, message) when fsolve does not
-        converge or the root is on the saturated side of a tire's curve."""
+        """(root or None, its largest slip angle, fsolve's message) from start z0; None when fsolve
+        does not converge or the root is on the saturated side of a tire's curve."""
         z, info, ok, msg = fsolve(resid, z0, fprime=jac, full_output=True, xtol=1e-12)
         if ok != 1 or max(abs(v) for v in resid(z)) >= 1e-6:
-            return None, msg
+            return None, np.inf, msg
         f = corner_forces(state(z), inputs(z), p, tire, env, SCALAR)
         alphas = np.array([f[f"alpha_{w}"] for w in WHEELS])
         stiffness = tire.linearize(alphas, np.zeros(4), np.array([f[f"F_z_{w}"] for w in WHEELS])).c_alpha
         if not np.all(stiffness > 0):                        # the stable side of every tire's curve
-            return None, msg
-        return z, float(np.abs(alphas).max())
+            return None, np.inf, msg
+        return z, float(np.abs(alphas).max()), msg
 
     best, best_slip, msg = None, np.inf, ""
     if near is not None:
-        z, slip = stable_root([near.v_y, near.phi, near.steer])
-        if z is not None:
-            best, best_slip, starts = z, slip, []
+        best, best_slip, msg = stable_root([near.v_y, near.phi, near.steer])
+        if best is not None:
+            starts = []
     for z0 in starts:
-        z, slip = stable_root(z0)
+        z, slip, msg_z = stable_root(z0)
         if z is None:
-            msg = slip
+            msg = msg_z
         elif slip < best_slip - 1e-12:
             best, best_slip = z, slip
     if best is None:
