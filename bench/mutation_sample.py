@@ -58,12 +58,18 @@ def _write_snapshot(seed: int, snap: dict) -> None:
 
 def snapshot(seed: int) -> int:
     """Keep the sample's decided verdicts, each with the hash of its function's source, beside the
-    names (merged into what is kept: a newer verdict replaces an older one).  Returns how many."""
+    names (merged into what is kept: a newer verdict replaces an older one, but not a kill found later on a
+    subset over mutmut's survival of the same source).  Returns how many."""
     names = kept(seed).read_text().split()
     v, fh, snap = verdicts(), _function_hashes(), _read_snapshot(seed)
     for name in names:
-        if v.get(name, "not checked") not in ("not checked", "gone"):
-            snap[name] = {"verdict": v[name], "function_hash": fh.get(_function(name))}
+        if v.get(name, "not checked") in ("not checked", "gone"):
+            continue
+        old, h = snap.get(name), fh.get(_function(name))
+        if (old and old.get("judged_on") == "subset" and old["verdict"] == "killed" and old["function_hash"] == h
+                and v[name] in ("survived", "no tests")):
+            continue        # a later kill on a subset (tests added since) stands over mutmut's older survival
+        snap[name] = {"verdict": v[name], "function_hash": h}
     _write_snapshot(seed, snap)
     return len(snap)
 
