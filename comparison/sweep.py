@@ -130,8 +130,10 @@ def _check_value(path, where, tp, value):
     try:
         adapter(tp).validate_python(value)
     except ValidationError as exc:
-        sub, reason = first_error(exc)
-        raise SweepFileError(path, where + (f"[{sub}]" if sub and sub[0].isdigit() else ""), reason) from None
+        _, reason = first_error(exc)
+        # the element of a list-valued key by its index (a union's member labels are not shown)
+        index = "".join(f"[{part}]" for part in exc.errors(include_url=False)[0]["loc"] if isinstance(part, int))
+        raise SweepFileError(path, where + index, reason) from None
 
 
 def _flatten(path, table: dict, where: str) -> dict:
