@@ -455,19 +455,51 @@ def lapack(name: str):
 def stabilizing_gain(problem) -> np.ndarray:
     """LQR gain (m, n) of the first stage's (A, B) under the problem's Q, R (for pre-stabilization).
 
-    scipy's DARE solver can refuse a pencil with modes on the unit circle it
-    cannot reorder (the path model's heading and offset integrators sit at
-    eigenvalue 1 to rounding).  Any stabilizing gain leaves the QP's optimum
-    unchanged, so the Riccati recursion iterated to convergence stands in.
+    The DARE is solved by the structure-preserving doubling algorithm (:func:`_dare_doubling`: a
+    dozen 6x6 steps, under a millisecond).  Where it does not converge, scipy's DARE solver, which
+    can refuse a pencil with modes on the unit circle it cannot reorder (the path model's heading
+    and offset integrators sit at eigenvalue 1 to rounding) and costs about 15 ms here; where that
+    refuses too, the Riccati recursion iterated to convergence.  Any stabilizing gain leaves the
+    QP's optimum unchanged.
     """
-    from scipy.linalg import solve_discrete_are
     A, B, R = problem.A[0], problem.B[0], problem.R
     Q = problem.Q + 1e-9 * np.eye(problem.n)  # detectability of states the cost ignores
-    try:
-        X = solve_discrete_are(A, B, Q, R)
-    except (ValueError, np.linalg.LinAlgError):
-        X = _riccati_iteration(A, B, Q, R)
+    X = _dare_doubling(A, B, Q, R)
+    if X is None:
+        from scipy.linalg import solve_discrete_are
+        try:
+            X = solve_discrete_are(A, B, Q, R)
+        except (ValueError, np.linalg.LinAlgError):
+            X = _riccati_iteration(A, B, Q, R)
     return np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
+
+
+def _dare_doubling(A, B, Q, R, iters: int = 60, tol: float = 1e-13) -> np.ndarray | None:
+    """The stabilizing solution X of X = A'XA - A'XB (R + B'XB)^-1 B'XA + Q by structure-preserving
+    doubling (Chu, Fan and Lin 2005), or None where it does not converge to a finite X.
+
+    With G = B R^-1 B' and W = I + G_k H_k: A_k+1 = A_k W^-1 A_k, G_k+1 = G_k + A_k W^-1 G_k A_k',
+    H_k+1 = H_k + A_k' H_k W^-1 A_k; H_k tends to X quadratically (its k-th iterate is the Riccati
+    recursion's 2^k-th)."""
+    n = A.shape[0]
+    I = np.eye(n)
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):        # a diverging pair ends as None
+            Ak, Gk, Hk = A.copy(), B @ np.linalg.solve(R, B.T), Q.copy()
+            for _ in range(iters):
+                W = I + Gk @ Hk
+                WA, WG = np.linalg.solve(W, Ak), np.linalg.solve(W, Gk)
+                H_next = Hk + Ak.T @ Hk @ WA
+                Gk, Ak = Gk + Ak @ WG @ Ak.T, Ak @ WA
+                H_next = (H_next + H_next.T) / 2
+                if not np.all(np.isfinite(H_next)):
+                    return None
+                if np.max(np.abs(H_next - Hk)) <= tol * max(1.0, np.max(np.abs(H_next))):
+                    return H_next
+                Hk = H_next
+    except np.linalg.LinAlgError:
+        return None
+    return None
 
 
 def _riccati_iteration(A, B, Q, R, iters: int = 5000, tol: float = 1e-12) -> np.ndarray:

@@ -169,17 +169,66 @@ def test_compiled_zoh_equals_the_augmented_matrix_exponential(name):
         kernel.zoh(np.full((2, 2), np.nan), 0.1)
 
 
-def test_riccati_iteration_stands_in_for_a_refused_dare(monkeypatch):
+def _dare_residual(A, B, Q, R, X):
+    return X - (A.T @ X @ A - A.T @ X @ B @ np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A) + Q)
+
+
+@pytest.mark.parametrize("vehicle, path_model", [("general_ev", False), ("dallara_av21", False),
+                                                 ("dallara_av21", True)])
+def test_the_doubling_dare_solves_the_riccati_equation(vehicle, path_model):
+    """The doubling algorithm's X meets the DARE to rounding, equals scipy's solver where scipy
+    accepts the pencil and the Riccati recursion iterated to convergence where it does not (the
+    path model's integrators), and its gain stabilizes the first stage."""
     import scipy.linalg
+
+    from realtime.qp import _dare_doubling, _riccati_iteration
+    _, prob = _problem(vehicle, path_model=path_model)
+    A, B, R = prob.A[0], prob.B[0], prob.R
+    Q = prob.Q + 1e-9 * np.eye(prob.n)
+    X = _dare_doubling(A, B, Q, R)
+    assert np.abs(_dare_residual(A, B, Q, R, X)).max() <= 1e-10 * np.abs(X).max()
+    try:
+        X_ref = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    except ValueError:
+        assert path_model                # scipy refuses exactly the pencil with unit-circle modes
+        X_ref = _riccati_iteration(A, B, Q, R)
+    assert np.allclose(X, X_ref, rtol=1e-8, atol=1e-8 * np.abs(X_ref).max())
+    K = stabilizing_gain(prob)
+    assert np.allclose(K, np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A), rtol=1e-12, atol=0)
+    assert np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1
+
+
+def test_the_doubling_dare_gives_up_on_an_unstabilizable_pair():
+    """An unstable mode the input cannot reach has no stabilizing solution: None, not a number."""
+    from realtime.qp import _dare_doubling
+    A = np.diag([1.5, 0.5])
+    B = np.array([[0.0], [1.0]])
+    assert _dare_doubling(A, B, np.eye(2), np.eye(1)) is None
+
+
+def test_scipy_then_the_riccati_iteration_stand_in_for_the_doubling(monkeypatch):
+    import scipy.linalg
+
+    import realtime.qp as qp
     _, prob = _problem("dallara_av21", path_model=True)
-    K_dare = stabilizing_gain(prob)
+    K_sda = stabilizing_gain(prob)
+    monkeypatch.setattr(qp, "_dare_doubling", lambda *a, **k: None)
+    calls = []
+    real = scipy.linalg.solve_discrete_are
 
     def refuse(*args, **kwargs):
+        calls.append(1)
         raise ValueError("Reordering of (A, B) failed")
     monkeypatch.setattr(scipy.linalg, "solve_discrete_are", refuse)
     K = stabilizing_gain(prob)
-    assert np.allclose(K, K_dare, rtol=1e-6, atol=1e-9)
+    assert calls == [1]
+    assert np.allclose(K, K_sda, rtol=1e-6, atol=1e-9)
     assert np.max(np.abs(np.linalg.eigvals(prob.A[0] - prob.B[0] @ K))) < 1
+    _, ev = _problem("general_ev")
+    monkeypatch.setattr(scipy.linalg, "solve_discrete_are", real)
+    A, B, R = ev.A[0], ev.B[0], ev.R
+    X = real(A, B, ev.Q + 1e-9 * np.eye(ev.n), R)
+    assert np.allclose(stabilizing_gain(ev), np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A), rtol=1e-8, atol=1e-12)
 
 
 def test_numpy_and_compiled_qps_agree_with_a_full_input_weight():
