@@ -6,9 +6,10 @@ import pytest
 import vehicle as V
 
 #: module-level memo dicts of the packages (each keyed by what it depends on)
-_MEMO_DICTS = ("_ADAPTERS", "_WHEELS_CACHE", "_STATIC_LAST", "_LAST", "_PACKED", "_ADDRESSES")
-#: module-level memo values, None until first built
-_MEMO_VALUES = ("_STATUS",)
+_MEMO_DICTS = ("_ADAPTERS", "_WHEELS_CACHE", "_COMPILED", "_STATIC_LAST", "_LAST", "_PACKED", "_ADDRESSES")
+#: module-level memo values, None until first built, by module (a constant of the same name elsewhere,
+#: such as reference.ipopt_bridge's status table, is not a memo)
+_MEMO_VALUES = {"realtime.osqp_solver": ("_STATUS",)}
 _PACKAGES = ("vehicle", "realtime", "reference", "comparison")
 
 
@@ -27,7 +28,7 @@ def _clear_memos() -> None:
                 value.cache_clear()
             elif attr in _MEMO_DICTS and isinstance(value, dict):
                 value.clear()
-            elif attr in _MEMO_VALUES:
+            elif attr in _MEMO_VALUES.get(name, ()):
                 setattr(mod, attr, None)
 
 

@@ -28,7 +28,7 @@ The right-hand side is written once against a math-ops namespace
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, is_dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -160,7 +160,7 @@ class Plant:
     def engine(self) -> str:
         """What integrates the equations: ``"c"`` (generated C), ``"vm"`` (CasADi's virtual machine,
         where no C compiler exists) or ``"python"`` (Python floats, the oracle)."""
-        return _diagnostics_function(self.params, self.tire).engine if self._compiled else "python"
+        return _diagnostics_function(self.params, self.tire)[0].engine if self._compiled else "python"
 
     def reset(self, start, env: Environment | None = None) -> np.ndarray:
         """The state at t = 0 from a :class:`vehicle.plant_interface.Start` (the interface's reset)."""
@@ -210,8 +210,8 @@ class Plant:
         substeps = max(1, int(np.ceil(dt / self.max_step - 1e-9)))
         h = dt / substeps
         if self._compiled:
-            fn = _step_function(self.params, self.tire, bool(self.env.hold_speed), substeps)
-            return fn(x, w, float(self.env.bank), h)[0]
+            fn, theta = _step_function(self.params, self.tire, bool(self.env.hold_speed), substeps)
+            return fn(x, w, float(self.env.bank), h, *theta)[0]
         for _ in range(substeps):
             k1 = self.rhs_vector(x, w)
             k2 = self.rhs_vector(x + 0.5 * h * k1, w)
@@ -223,7 +223,8 @@ class Plant:
     def diagnostics(self, x: np.ndarray, w: np.ndarray) -> dict:
         """Slip angles, slip ratios, loads and forces at state x, input w (floats)."""
         if self._compiled:
-            vals = _diagnostics_function(self.params, self.tire)(x, w, float(self.env.bank))[0]
+            fn, theta = _diagnostics_function(self.params, self.tire)
+            vals = fn(x, w, float(self.env.bank), *theta)[0]
             return dict(zip(DIAGNOSTICS, (float(v) for v in vals)))
         state = dict(zip(self.states, (float(v) for v in x)))
         inputs = dict(zip(ACTUATORS, (float(v) for v in w)))
@@ -274,21 +275,124 @@ def symbolic_rhs(p: VehicleParams, tire, hold_speed: bool):
     return rhs
 
 
-@lru_cache(maxsize=64)
-def _step_function(p: VehicleParams, tire, hold_speed: bool, substeps: int):
-    """The RK4 step of ``substeps`` equal substeps, (x, w, bank, h) -> x, compiled (cached per
-    vehicle, tire, speed control and substep count; the bank and substep length are inputs)."""
+# --- the vehicle's and tire's numbers as inputs of the compiled functions ---------------------------
+# A function with the parameters baked in as constants would be generated and compiled again for every
+# vehicle a sweep's model error makes (0.3-0.4 s of C compiler a closed loop); with them as its last
+# input there is one function per structure: the vehicle kind, tire law and their non-numeric fields.
+
+def _width(v) -> int:
+    """How many parameter inputs a field's value is: 1 for a float, its length for a tuple of
+    floats (per-wheel values), 0 for anything else (kept as it is)."""
+    if isinstance(v, float):
+        return 1
+    if isinstance(v, tuple) and v and all(isinstance(e, float) for e in v):
+        return len(v)
+    return 0
+
+
+def _layout(obj):
+    """A frozen dataclass's structure as the compiled functions see it (its type, each numeric field's
+    width, every other compared field's value); None where it is not a dataclass or cannot key a cache."""
+    if not is_dataclass(obj) or isinstance(obj, type):
+        return None
+    parts = [type(obj).__module__, type(obj).__qualname__]
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        k = _width(v)
+        if k or f.compare:
+            parts.append((f.name, ("#", k) if k else v))
+    key = tuple(parts)
+    return key if _hashable(key) else None
+
+
+def _numbers(obj) -> list[float]:
+    out = []
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        k = _width(v)
+        out += ([float(v)] if k == 1 and not isinstance(v, tuple) else [float(e) for e in v] if k else [])
+    return out
+
+
+def _with_numbers(obj, numbers):
+    """A copy of ``obj`` whose numeric fields are taken, in field order, from the iterator ``numbers``
+    (CasADi symbols): built without ``__init__``, whose range checks a symbol cannot pass."""
+    new = object.__new__(type(obj))
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        k = _width(v)
+        if k:
+            v = next(numbers) if not isinstance(v, tuple) else tuple(next(numbers) for _ in range(k))
+        object.__setattr__(new, f.name, v)
+    return new
+
+
+@lru_cache(maxsize=256)
+def plant_parameters(p: VehicleParams, tire):
+    """(layout, numbers): the structure key of (p, tire) and their numeric fields as one vector, the
+    compiled functions' last input; (None, None) where they cannot be inputs (a tire that is not a
+    dataclass)."""
+    lp, lt = _layout(p), _layout(tire)
+    if lp is None or lt is None:
+        return None, None
+    return (lp, lt), np.array(_numbers(p) + _numbers(tire))
+
+
+#: compiled plant functions by (kind, structure or (p, tire) where baked, options); see _compiled
+_COMPILED: dict = {}
+
+
+def _compiled(kind: str, p, tire, *options):
+    """(compiled function ``kind`` of p and tire, the extra inputs to call it with): one function per
+    structure with the numbers as its last input, built from the first p and tire of the structure;
+    where they cannot be inputs (see :func:`plant_parameters`, or a law whose trace needs a number),
+    one per (p, tire) with the numbers baked in, and no extra input."""
     from .ops import compile_function
-    return compile_function(step_symbolic(p, tire, hold_speed, substeps))
+    layout, numbers = plant_parameters(p, tire)
+    if layout is not None:
+        key = (kind, layout, *options)
+        fn = _COMPILED.get(key)
+        if fn is None:
+            try:
+                fn = compile_function(_BUILDERS[kind](p, tire, True, *options))
+            except Exception:  # noqa: BLE001 - a law that branches on a number: baked in below
+                fn = False
+            _COMPILED[key] = fn
+        if fn is not False:
+            return fn, (numbers,)
+    key = (kind, p, tire, *options)
+    fn = _COMPILED.get(key)
+    if fn is None:
+        fn = _COMPILED[key] = compile_function(_BUILDERS[kind](p, tire, False, *options))
+    return fn, ()
 
 
-def step_symbolic(p: VehicleParams, tire, hold_speed: bool, substeps: int):
-    """The CasADi Function of :func:`_step_function` before it is compiled."""
+def _parametrized(p, tire, parametric: bool, numbers):
+    """(p, tire) themselves, or their copies on the symbols ``numbers`` (:func:`plant_parameters`' order)."""
+    if not parametric:
+        return p, tire
+    it = iter(numbers)
+    return _with_numbers(p, it), _with_numbers(tire, it)
+
+
+def _n_numbers(p, tire, parametric: bool) -> tuple[int, ...]:
+    return (len(plant_parameters(p, tire)[1]),) if parametric else ()
+
+
+def _step_function(p: VehicleParams, tire, hold_speed: bool, substeps: int):
+    """(the RK4 step of ``substeps`` equal substeps, (x, w, bank, h, *extra) -> x, compiled; extra)
+    (one per structure, speed control and substep count; the bank and substep length are inputs)."""
+    return _compiled("step", p, tire, hold_speed, substeps)
+
+
+def step_symbolic(p: VehicleParams, tire, hold_speed: bool, substeps: int, parametric: bool = False):
+    """The CasADi Function of :func:`_step_function` before it is compiled (with ``parametric``, the
+    numbers of p and tire as a last input, :func:`plant_parameters`)."""
     from .ops import symbolic_function
-    rhs = symbolic_rhs(p, tire, hold_speed)
     n = len(plant_states(p))
 
-    def substep(x, w, bank, h):
+    def substep(x, w, bank, h, *numbers):
+        rhs = symbolic_rhs(*_parametrized(p, tire, parametric, numbers[0] if numbers else ()), hold_speed)
         h = h[0]
 
         def at(k, c):
@@ -298,17 +402,38 @@ def step_symbolic(p: VehicleParams, tire, hold_speed: bool, substeps: int):
         k3 = rhs(at(k2, 0.5), w, bank[0])
         k4 = rhs(at(k3, 1.0), w, bank[0])
         return [[xi + h / 6 * (a + 2 * b + 2 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]]
-    return symbolic_function(f"latstab_plant_{p.model}", substep, (n, len(ACTUATORS), 1, 1), fold=substeps)
+    return symbolic_function(f"latstab_plant_{p.model}", substep,
+                             (n, len(ACTUATORS), 1, 1) + _n_numbers(p, tire, parametric), fold=substeps)
 
 
-@lru_cache(maxsize=64)
 def _diagnostics_function(p: VehicleParams, tire):
-    """(x, w, bank) -> the :data:`DIAGNOSTICS` values, compiled."""
-    from .ops import casadi_ops, compile_function, symbolic_function
+    """((x, w, bank, *extra) -> the :data:`DIAGNOSTICS` values, compiled; extra)."""
+    return _compiled("diagnostics", p, tire)
+
+
+def _diagnostics_symbolic(p: VehicleParams, tire, parametric: bool):
+    from .ops import casadi_ops, symbolic_function
     cops, names = casadi_ops(), plant_states(p)
 
-    def diag(x, w, bank):
-        f = corner_forces(dict(zip(names, x)), dict(zip(ACTUATORS, w)), p, tire,
-                          Environment(bank=bank[0]), cops)
+    def diag(x, w, bank, *numbers):
+        pp, tt = _parametrized(p, tire, parametric, numbers[0] if numbers else ())
+        f = corner_forces(dict(zip(names, x)), dict(zip(ACTUATORS, w)), pp, tt, Environment(bank=bank[0]), cops)
         return [[f[k] for k in DIAGNOSTICS]]
-    return compile_function(symbolic_function(f"latstab_corners_{p.model}", diag, (len(names), len(ACTUATORS), 1)))
+    return symbolic_function(f"latstab_corners_{p.model}", diag,
+                             (len(names), len(ACTUATORS), 1) + _n_numbers(p, tire, parametric))
+
+
+def _jacobian_symbolic(p: VehicleParams, tire, parametric: bool):
+    """(x_p, W, bank, *numbers) -> (f, J_x, J_W, J_bank) of the plant's right-hand side, speed held."""
+    from .ops import symbolic_jacobian
+
+    def f(x, w, bank, *numbers):
+        return symbolic_rhs(*_parametrized(p, tire, parametric, numbers[0] if numbers else ()), True)(x, w, bank[0])
+    return symbolic_jacobian(f"latstab_jacobian_{p.model}", f,
+                             (len(plant_states(p)), len(ACTUATORS), 1) + _n_numbers(p, tire, parametric), wrt=(0, 1, 2))
+
+
+#: kind -> builder(p, tire, parametric, *options) of the CasADi Function that _compiled compiles
+_BUILDERS = {"step": lambda p, tire, parametric, hold_speed, substeps: step_symbolic(p, tire, hold_speed, substeps,
+                                                                                    parametric),
+             "diagnostics": _diagnostics_symbolic, "jacobian": _jacobian_symbolic}

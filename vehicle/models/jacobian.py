@@ -20,11 +20,9 @@ enters the lateral-position row as the angle to the reference line, psi - psi_re
 """
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 
-from ..plant import plant_states, symbolic_rhs
+from ..plant import plant_states
 from ..geometry import ACTUATORS
 from .common import LinearModel, ModelStructure, actuator_matrix
 
@@ -32,22 +30,19 @@ from .common import LinearModel, ModelStructure, actuator_matrix
 _SOURCE = {"y": "y", "e_y": "y", "e_psi": "psi", "v_y": "v_y", "r": "r", "phi": "phi", "phi_dot": "phi_dot"}
 
 
-@lru_cache(maxsize=64)
 def plant_jacobian_function(p, tire):
-    """(x_p, W, bank) -> (f, J_x, J_W, J_bank) of the plant at a held speed, compiled (cached per
-    vehicle and tire law)."""
-    from ..ops import compile_function, symbolic_jacobian
-    rhs = symbolic_rhs(p, tire, hold_speed=True)
-    fn = symbolic_jacobian(f"latstab_jacobian_{p.model}", lambda x, w, bank: rhs(x, w, bank[0]),
-                           (len(plant_states(p)), len(ACTUATORS), 1), wrt=(0, 1, 2))
-    return compile_function(fn)
+    """((x_p, W, bank, *extra) -> (f, J_x, J_W, J_bank) of the plant at a held speed, compiled; extra)
+    (one function per vehicle and tire structure: see :func:`vehicle.plant.plant_parameters`)."""
+    from ..plant import _compiled
+    return _compiled("jacobian", p, tire)
 
 
 def plant_jacobian(p, tire, x_plant, W, bank: float = 0.0):
     """(f0, J_x, J_W, J_bank) of the plant's right-hand side (speed held) at a plant state."""
     names = plant_states(p)
     n = len(names)
-    f, jx, jw, jb = plant_jacobian_function(p, tire)(np.asarray(x_plant, float), np.asarray(W, float), float(bank))
+    fn, extra = plant_jacobian_function(p, tire)
+    f, jx, jw, jb = fn(np.asarray(x_plant, float), np.asarray(W, float), float(bank), *extra)
     return f, jx.reshape(n, n), jw.reshape(n, len(ACTUATORS)), jb
 
 
