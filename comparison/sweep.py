@@ -526,7 +526,9 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
             # read whenever a nanny starts its worker: at start-up and at a restart after a kill
             stack.enter_context(dask.config.set({"distributed.worker.multiprocessing-method": method}))
             cluster = stack.enter_context(LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1",
+                # the scheduler's HTTP server always starts (None means the default 8787, and a warning
+                # whenever another cluster holds it): a free local port instead
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0", host="127.0.0.1",
                 silence_logs=40))
             client = stack.enter_context(Client(cluster))
         _collect(client, todo, out, schema, counts, progress, trajectories)

@@ -304,7 +304,9 @@ def test_an_output_path_that_is_a_file_is_refused_before_any_work(tmp_path, caps
 
 def test_ctrl_c_in_a_sweep_is_one_line_saying_how_to_resume(tmp_path):
     out = tmp_path / "res"
-    proc = subprocess.Popen([sys.executable, "-m", "comparison.cli", "sweep", "ci", "--workers", "1", "--out", str(out)],
+    from tests.comparison.test_sweep import long_sweep
+    proc = subprocess.Popen([sys.executable, "-m", "comparison.cli", "sweep", str(long_sweep(tmp_path)), "--workers", "1",
+                             "--out", str(out)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
     while not list(out.glob("part-*.parquet")) and time.time() - t0 < 120:

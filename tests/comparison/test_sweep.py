@@ -52,9 +52,20 @@ def _wait_for_rows(out: Path, n: int, proc, timeout=120):
     raise AssertionError("sweep produced no rows in time")
 
 
+def long_sweep(folder: Path) -> Path:
+    """The ci sweep's 24 runs at ten times its steps (a few seconds each): long enough to be stopped
+    mid-sweep however fast a run gets."""
+    text = (ROOT / "data" / "sweeps" / "ci.toml").read_text()
+    assert "steps = 40\n" in text
+    f = folder / "long.toml"
+    f.write_text(text.replace("steps = 40\n", "steps = 400\n"))
+    return f
+
+
 def _start_sweep(out: Path, workers: int, rows: int):
-    """``latstab sweep ci`` in its own process group, returned once ``rows`` rows exist."""
-    cmd = [sys.executable, "-m", "comparison.cli", "sweep", "ci", "--workers", str(workers), "--out", str(out)]
+    """``latstab sweep`` of :func:`long_sweep` in its own process group, returned once ``rows`` rows exist."""
+    cmd = [sys.executable, "-m", "comparison.cli", "sweep", str(long_sweep(out.parent)), "--workers", str(workers),
+           "--out", str(out)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
     _wait_for_rows(out, rows, proc)
@@ -69,7 +80,7 @@ def test_killed_sweep_loses_no_finished_row_and_resumes_the_rest(tmp_path):
     before = read_results(out)
     n_before = len(before)
     assert 5 <= n_before < 24 and (before.status == "ok").all()
-    counts = run_sweep(load_sweep("ci"), out, workers=2)
+    counts = run_sweep(load_sweep(long_sweep(tmp_path)), out, workers=2)
     assert counts["skipped"] == n_before and counts["ran"] == 24 - n_before
     after = read_results(out)
     assert len(after) == 24 and after.run_id.is_unique
@@ -267,3 +278,26 @@ def test_a_run_executed_here_is_the_closed_loop_it_names(tmp_path):
     own = trajectory_metrics(run_closed_loop(sc, "realtime", steps=4), sc)
     assert row["status"] == "ok" and row["final_y"] == pytest.approx(cr["final_y"], rel=1e-12)
     assert abs(cr["final_y"] - own["final_y"]) > 1e-9
+
+
+def test_a_sweep_beside_another_cluster_prints_no_port_warning(tmp_path):
+    """A cluster already on the default dashboard port (8787) does not make a sweep warn: its
+    scheduler's HTTP server takes a free local port (a warning would be a second stderr line beside
+    the progress bar)."""
+    import socket
+    import warnings
+    holder = socket.socket()
+    try:
+        holder.bind(("0.0.0.0", 8787))
+        holder.listen()
+    except OSError:
+        pass                                  # something already holds it: the same situation
+    spec = load_sweep("ci")
+    spec["runs"] = spec["runs"][:1]
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            assert run_sweep(spec, tmp_path / "o", workers=1)["ran"] == 1
+    finally:
+        holder.close()
+    assert not [w for w in caught if "already in use" in str(w.message)], [str(w.message) for w in caught]
