@@ -522,6 +522,12 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
                 # each closed loop 1.4x slower
                 from threadpoolctl import threadpool_limits
                 stack.enter_context(threadpool_limits(limits=1))
+                # the first run here: every worker then starts with what it built (the compiled plant
+                # and kernel loaded, the trims of its road), instead of each building them again
+                _record(execute_run(todo[0], trajectories), out, schema, counts, progress, trajectories)
+                todo = todo[1:]
+                if not todo:
+                    return counts
             n = workers or max(1, os.cpu_count() or 1)
             # read whenever a nanny starts its worker: at start-up and at a restart after a kill
             stack.enter_context(dask.config.set({"distributed.worker.multiprocessing-method": method}))
@@ -541,22 +547,26 @@ def _collect(client, todo: list, out: Path, schema, counts: dict, progress, traj
     futures = [client.submit(execute_run, r, trajectories, key=f"run-{r['run_id']}", pure=False, retries=2)
                for r in todo]
     for fut in as_completed(futures):
-        traj = None
         try:
-            row = fut.result()
-            if trajectories:
-                row, traj = row
+            result = fut.result()
         except Exception as exc:  # noqa: BLE001 - a lost task still gets its row
             params = next(r for r in todo if f"run-{r['run_id']}" == fut.key)
             row = {**params, "status": "error", "error": f"{type(exc).__name__}: {exc}"}
-        if traj is not None:
-            write_trajectory(out, row["run_id"], traj)
-        write_row(out, row, schema)
-        counts["ran"] += 1
-        counts["errors"] += row.get("status") == "error"
-        counts["diverged"] += row.get("status") == "diverged"
-        if progress:
-            progress(counts["skipped"] + counts["ran"], counts["total"], row["run_id"])
+            result = (row, None) if trajectories else row
+        _record(result, out, schema, counts, progress, trajectories)
+
+
+def _record(result, out: Path, schema, counts: dict, progress, trajectories: bool) -> None:
+    """Write one run's row (and with ``trajectories`` its DataFrame first) and count it."""
+    row, traj = result if trajectories else (result, None)
+    if traj is not None:
+        write_trajectory(out, row["run_id"], traj)
+    write_row(out, row, schema)
+    counts["ran"] += 1
+    counts["errors"] += row.get("status") == "error"
+    counts["diverged"] += row.get("status") == "diverged"
+    if progress:
+        progress(counts["skipped"] + counts["ran"], counts["total"], row["run_id"])
 
 
 def run(args) -> int:
