@@ -46,6 +46,10 @@ class Trim:
         return max(abs(a) for a in self.alpha.values())
 
 
+#: Newton steps from a nearby trim's root before fsolve takes over (from 1e-3 1/m away it takes 3-4)
+NEWTON_STEPS = 12
+
+
 def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0, near: Trim | None = None) -> Trim:
     """Steady cornering (or crabbing) state of the VHS plant; raises if none is found.
 
@@ -78,11 +82,35 @@ def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0, near: Tri
     lin = [p.l_r * r - speed * alpha_r, 0.0, p.wheelbase * kappa + alpha_f - alpha_r]
     starts = [lin] + [[v0, 0.0, p.wheelbase * kappa] for v0 in (0.0, -0.02 * speed, 0.02 * speed,
                                                                 -0.1 * speed, 0.1 * speed)]
-    def stable_root(z0):
-        """(root or None, its largest slip angle, fsolve's message) from start z0; None when fsolve
-        does not converge or the root is on the saturated side of a tire's curve."""
-        z, info, ok, msg = fsolve(resid, z0, fprime=jac, full_output=True, xtol=1e-12)
-        if ok != 1 or max(abs(v) for v in resid(z)) >= 1e-6:
+    def newton(z0):
+        """Newton's iteration on the residual from a start near the root (a nearby trim's): a root, or
+        None where a step does not shrink or the Jacobian is singular."""
+        z, last = np.array(z0, float), np.inf
+        for _ in range(NEWTON_STEPS):
+            try:
+                dz = np.linalg.solve(jac(z), resid(z))
+            except np.linalg.LinAlgError:
+                return None
+            z = z - dz
+            size = float(np.max(np.abs(dz)))
+            if size <= 1e-12 * (1.0 + float(np.max(np.abs(z)))):
+                return z
+            if size >= last:                                     # not converging: leave it to fsolve
+                return None
+            last = size
+        return None
+
+    def stable_root(z0, first_newton: bool = False):
+        """(root or None, its largest slip angle, the solver's message) from start z0; None when the
+        solver does not converge or the root is on the saturated side of a tire's curve.  With
+        ``first_newton`` (a start next to the root) Newton's iteration is tried before fsolve."""
+        z = newton(z0) if first_newton and jac is not None else None
+        msg = "Newton's iteration converged"
+        if z is None:
+            z, info, ok, msg = fsolve(resid, z0, fprime=jac, full_output=True, xtol=1e-12)
+            if ok != 1:
+                return None, np.inf, msg
+        if max(abs(v) for v in resid(z)) >= 1e-6:
             return None, np.inf, msg
         f = corner_forces(state(z), inputs(z), p, tire, env, SCALAR)
         alphas = np.array([f[f"alpha_{w}"] for w in WHEELS])
@@ -93,7 +121,7 @@ def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0, near: Tri
 
     best, best_slip, msg = None, np.inf, ""
     if near is not None:
-        best, best_slip, msg = stable_root([near.v_y, near.phi, near.steer])
+        best, best_slip, msg = stable_root([near.v_y, near.phi, near.steer], first_newton=True)
         if best is not None:
             starts = []
     for z0 in starts:
