@@ -38,7 +38,9 @@ import importlib
 import itertools
 import json
 import os
+import signal
 import sys
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -531,21 +533,49 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
             n = workers or max(1, os.cpu_count() or 1)
             # read whenever a nanny starts its worker: at start-up and at a restart after a kill
             stack.enter_context(dask.config.set({"distributed.worker.multiprocessing-method": method}))
-            cluster = stack.enter_context(LocalCluster(
-                # the scheduler's HTTP server always starts (None means the default 8787, and a warning
-                # whenever another cluster holds it): a free local port instead
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0", host="127.0.0.1",
-                silence_logs=40))
-            client = stack.enter_context(Client(cluster))
+            with _ctrl_c_deferred():
+                cluster = stack.enter_context(LocalCluster(
+                    # the scheduler's HTTP server always starts (None means the default 8787, and a
+                    # warning whenever another cluster holds it): a free local port instead
+                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                    host="127.0.0.1", silence_logs=40))
+                client = stack.enter_context(Client(cluster))
         _collect(client, todo, out, schema, counts, progress, trajectories)
     return counts
+
+
+@contextlib.contextmanager
+def _ctrl_c_deferred():
+    """Ctrl-C while a LocalCluster starts is taken once it is up (a KeyboardInterrupt then), so that it
+    is closed as any other; interrupted halfway, its exit hook printed a traceback."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
 
 
 def _collect(client, todo: list, out: Path, schema, counts: dict, progress, trajectories: bool) -> None:
     """Submit the runs to ``client`` and write each row as it arrives (counting into ``counts``)."""
     from dask.distributed import as_completed
-    futures = [client.submit(execute_run, r, trajectories, key=f"run-{r['run_id']}", pure=False, retries=2)
-               for r in todo]
+    # runs of one scenario and one set of run.* values (speed, bank, friction) share their road's trims:
+    # each such group goes to one worker (any other takes it over if that one is lost), so the trims
+    # of a group are solved once, not once per worker
+    workers = sorted(client.scheduler_info().get("workers", {}))
+    groups: dict = {}
+    futures = []
+    for r in todo:
+        g = groups.setdefault(json.dumps([r.get("scenario")] + sorted((k, str(v)) for k, v in r.items()
+                                                                      if k.startswith("run."))), len(groups))
+        where = {"workers": [workers[g % len(workers)]], "allow_other_workers": True} if workers else {}
+        futures.append(client.submit(execute_run, r, trajectories, key=f"run-{r['run_id']}", pure=False, retries=2,
+                                     **where))
     for fut in as_completed(futures):
         try:
             result = fut.result()
