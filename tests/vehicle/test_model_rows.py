@@ -52,3 +52,28 @@ def test_the_rollover_row_is_the_plants_rollover_index(name):
     xm = model_state(p, x, struct)
     assert prob.H[i] @ xm == pytest.approx(rollover_index(p, 0.03, -0.2), rel=1e-12)
     assert (prob.h_lb[i], prob.h_ub[i]) == (-p.RI_max, p.RI_max)
+
+
+def _quadratic_in_speed(p, u, *args):
+    """The VHS structure at speed u^2 / 50: not affine in u, so it cannot be cached as A0 + u A1."""
+    return vhs.build_structure(p, u * u / 50.0, *args)
+
+
+def test_a_structure_not_affine_in_speed_is_built_at_each_speed(dallara):
+    from vehicle.models.common import speed_structure
+    for u in (40.0, 55.0):
+        got = speed_structure(_quadratic_in_speed, dallara, u, "corrected", True)
+        want = vhs.build_structure(dallara, u * u / 50.0, "corrected", True)
+        np.testing.assert_array_equal(got.A_struct, want.A_struct)
+        np.testing.assert_array_equal(got.C_kappa, want.C_kappa)
+
+
+def test_a_structures_arrays_are_read_only(dallara):
+    """A structure is cached and shared by every step at its speed: writing into it is refused."""
+    s = vhs.structure(dallara, 50.0)
+    fresh = vhs.build_structure(dallara, 50.0)
+    for struct in (s, fresh):
+        with pytest.raises(ValueError, match="read-only"):
+            struct.A_struct[0, 0] = 1.0
+        with pytest.raises(ValueError, match="read-only"):
+            struct.BL[0, 0] = 1.0
