@@ -197,6 +197,8 @@ def test_sweep_on_a_running_cluster_by_address(tmp_path):
                       host="127.0.0.1") as cluster:
         counts = run_sweep(load_sweep(sweep), tmp_path / "o", scheduler=cluster.scheduler_address)
         assert counts["ran"] == 2 and counts["errors"] == 0
+        # the runs were this cluster's tasks (not a LocalCluster of the sweep's own)
+        assert cluster.scheduler.task_prefixes["run"].state_counts["forgotten"] >= 2
         # the user's cluster is left running: it still takes work after the sweep
         from dask.distributed import Client
         with Client(cluster.scheduler_address) as client:
