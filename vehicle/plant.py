@@ -306,11 +306,12 @@ def _layout(obj):
 
 
 def _numbers(obj) -> list[float]:
+    """The numeric fields' values in field order (a tuple's entries in turn)."""
     out = []
     for f in fields(obj):
         v = getattr(obj, f.name)
-        k = _width(v)
-        out += ([float(v)] if k == 1 and not isinstance(v, tuple) else [float(e) for e in v] if k else [])
+        if _width(v):
+            out += [float(e) for e in v] if isinstance(v, tuple) else [float(v)]
     return out
 
 
