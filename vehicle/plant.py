@@ -328,15 +328,20 @@ def _with_numbers(obj, numbers):
     return new
 
 
+#: each structure of (p, tire) seen, as a small number (hashing the structure itself costs microseconds
+#: a plant step)
+_LAYOUT_IDS: dict = {}
+
+
 @lru_cache(maxsize=256)
 def plant_parameters(p: VehicleParams, tire):
-    """(layout, numbers): the structure key of (p, tire) and their numeric fields as one vector, the
-    compiled functions' last input; (None, None) where they cannot be inputs (a tire that is not a
-    dataclass)."""
+    """(layout, numbers): the structure of (p, tire) as a number (equal for equal structures) and their
+    numeric fields as one vector, the compiled functions' last input; (None, None) where they cannot
+    be inputs (a tire that is not a dataclass)."""
     lp, lt = _layout(p), _layout(tire)
     if lp is None or lt is None:
         return None, None
-    return (lp, lt), np.array(_numbers(p) + _numbers(tire))
+    return _LAYOUT_IDS.setdefault((lp, lt), len(_LAYOUT_IDS)), np.array(_numbers(p) + _numbers(tire))
 
 
 #: compiled plant functions by (kind, structure or (p, tire) where baked, options); see _compiled
@@ -368,11 +373,12 @@ def _compiled(kind: str, p, tire, *options):
     return fn, ()
 
 
-def _parametrized(p, tire, parametric: bool, numbers):
-    """(p, tire) themselves, or their copies on the symbols ``numbers`` (:func:`plant_parameters`' order)."""
-    if not parametric:
+def _parametrized(p, tire, numbers: tuple):
+    """(p, tire) themselves where a traced function has no numbers input (``numbers`` empty), else
+    their copies on the symbols of that input, ``numbers[0]`` (:func:`plant_parameters`' order)."""
+    if not numbers:
         return p, tire
-    it = iter(numbers)
+    it = iter(numbers[0])
     return _with_numbers(p, it), _with_numbers(tire, it)
 
 
@@ -393,7 +399,7 @@ def step_symbolic(p: VehicleParams, tire, hold_speed: bool, substeps: int, param
     n = len(plant_states(p))
 
     def substep(x, w, bank, h, *numbers):
-        rhs = symbolic_rhs(*_parametrized(p, tire, parametric, numbers[0] if numbers else ()), hold_speed)
+        rhs = symbolic_rhs(*_parametrized(p, tire, numbers), hold_speed)
         h = h[0]
 
         def at(k, c):
@@ -417,7 +423,7 @@ def _diagnostics_symbolic(p: VehicleParams, tire, parametric: bool):
     cops, names = casadi_ops(), plant_states(p)
 
     def diag(x, w, bank, *numbers):
-        pp, tt = _parametrized(p, tire, parametric, numbers[0] if numbers else ())
+        pp, tt = _parametrized(p, tire, numbers)
         f = corner_forces(dict(zip(names, x)), dict(zip(ACTUATORS, w)), pp, tt, Environment(bank=bank[0]), cops)
         return [[f[k] for k in DIAGNOSTICS]]
     return symbolic_function(f"latstab_corners_{p.model}", diag,
@@ -429,7 +435,7 @@ def _jacobian_symbolic(p: VehicleParams, tire, parametric: bool):
     from .ops import symbolic_jacobian
 
     def f(x, w, bank, *numbers):
-        return symbolic_rhs(*_parametrized(p, tire, parametric, numbers[0] if numbers else ()), True)(x, w, bank[0])
+        return symbolic_rhs(*_parametrized(p, tire, numbers), True)(x, w, bank[0])
     return symbolic_jacobian(f"latstab_jacobian_{p.model}", f,
                              (len(plant_states(p)), len(ACTUATORS), 1) + _n_numbers(p, tire, parametric), wrt=(0, 1, 2))
 
