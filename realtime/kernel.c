@@ -437,7 +437,7 @@ int latstab_stage(const int *iopt, const double *dp, const double *x0,
  * Returns 0 optimal, 1 infeasible, 2 iteration limit, 3 numerically degenerate, 7 past the
  * deadline (seconds of CLOCK_MONOTONIC; <= 0: none), -1 memory.
  * ------------------------------------------------------------------------------------------ */
-static void givens_cols(int n, double *a, double *b, double cc, double ss) {
+static void givens_cols(int n, double *restrict a, double *restrict b, double cc, double ss) {
     /* (a, b) <- (cc a + ss b, xny (a + new a) - b): the rotation of the reference implementation */
     double xny = ss / (1.0 + cc);
     for (int k = 0; k < n; ++k) {
@@ -501,9 +501,51 @@ static double now_s(void) {
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-static int gi_solve(int n, int m, const double *C, const double *b, const double *tol, double *J, double *R,
-                    int *act, double *u, int *iq_io, double *x, int max_iter, int *iters, double deadline) {
+/* a'b over n entries in four independent sums: the additions overlap instead of each waiting for
+ * the one before (a dot product of one chain of n additions is bound by the adder's latency) */
+static double dotn(const double *a, const double *b, int n) {
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    int k = 0;
+    for (; k + 4 <= n; k += 4) {
+        s0 += a[k] * b[k];
+        s1 += a[k + 1] * b[k + 1];
+        s2 += a[k + 2] * b[k + 2];
+        s3 += a[k + 3] * b[k + 3];
+    }
+    for (; k < n; ++k) s0 += a[k] * b[k];
+    return (s0 + s1) + (s2 + s3);
+}
+
+/* The constraint rows C_i x >= b_i, each kept as sg_i base_i' x_{0:len_i} + x[slack_i]: base_i
+ * points into the caller's matrix (no dense copy of C), len_i ends its last nonzero (the
+ * condensed rows are block lower triangular), slack_i is -1 or a coordinate with coefficient 1.
+ * The two sides of a bounded row share base and len and follow each other, so a row's product
+ * is formed once for both. */
+typedef struct {
+    const double **base;
+    const double *sg, *b, *tol;
+    const int *len, *slack;
+} gi_rows;
+
+static double row_dot(const gi_rows *C, int i, const double *x) {
+    double v = C->base[i] ? C->sg[i] * dotn(C->base[i], x, C->len[i]) : 0.0;
+    return C->slack[i] >= 0 ? v + x[C->slack[i]] : v;
+}
+
+/* z = sum over columns j >= j0 of J's column j times d[j] (J column major, n x n) */
+static void axpy_cols(int n, int j0, const double *restrict J, const double *restrict d, double *restrict z) {
+    memset(z, 0, sizeof(double) * n);
+    for (int j = j0; j < n; ++j) {
+        const double *restrict Jj = J + (size_t)j * n;
+        double dj = d[j];
+        for (int k = 0; k < n; ++k) z[k] += Jj[k] * dj;
+    }
+}
+
+static int gi_solve(int n, int m, const gi_rows *C, double *J, double *R, int *act, double *u, int *iq_io,
+                    double *x, int max_iter, int *iters, double deadline) {
     int iq = *iq_io, status = 2, it = 0;
+    const double *b = C->b, *tol = C->tol;
     double *d = malloc(sizeof(double) * (3 * (size_t)n + m + 1));
     char *on = calloc((size_t)m + 1, 1);
     if (!d || !on) { free(d); free(on); return -1; }
@@ -518,16 +560,29 @@ static int gi_solve(int n, int m, const double *C, const double *b, const double
         /* step 1: the most violated constraint, relative to its tolerance */
         int ip = -1;
         double worst = 1.0;
+        const double *last = NULL;
+        int last_len = -1;
+        double last_dot = 0.0;
         for (int i = 0; i < m; ++i) {
             if (on[i]) continue;
-            const double *ci = C + (size_t)i * n;
-            double si = -b[i];
-            for (int k = 0; k < n; ++k) si += ci[k] * x[k];
+            double si = 0.0;
+            const double *bi = C->base[i];
+            if (bi) {
+                if (bi != last || C->len[i] != last_len) {
+                    last = bi; last_len = C->len[i];
+                    last_dot = dotn(bi, x, last_len);
+                }
+                si = C->sg[i] * last_dot;
+            }
+            if (C->slack[i] >= 0) si += x[C->slack[i]];
+            si -= b[i];
             s[i] = si;
             if (-si / tol[i] > worst) { worst = -si / tol[i]; ip = i; }
         }
         if (ip < 0) { status = 0; break; }
-        const double *np_ = C + (size_t)ip * n;
+        const double *nb = C->base[ip];
+        double nsg = C->sg[ip];
+        int nlen = C->len[ip], nsl = C->slack[ip];
         act[iq] = ip;
         u[iq] = 0.0;
         double sp = s[ip];
@@ -536,18 +591,13 @@ static int gi_solve(int n, int m, const double *C, const double *b, const double
             double dd = 0.0, dd2 = 0.0;
             for (int j = 0; j < n; ++j) {
                 const double *Jj = J + (size_t)j * n;
-                double acc = 0.0;
-                for (int k = 0; k < n; ++k) acc += Jj[k] * np_[k];
+                double acc = nb ? nsg * dotn(Jj, nb, nlen) : 0.0;
+                if (nsl >= 0) acc += Jj[nsl];
                 d[j] = acc;
                 dd += acc * acc;
                 if (j >= iq) dd2 += acc * acc;
             }
-            memset(z, 0, sizeof(double) * n);
-            for (int j = iq; j < n; ++j) {
-                const double *Jj = J + (size_t)j * n;
-                double dj = d[j];
-                for (int k = 0; k < n; ++k) z[k] += Jj[k] * dj;
-            }
+            axpy_cols(n, iq, J, d, z);
             for (int i = iq - 1; i >= 0; --i) {
                 double acc = d[i];
                 for (int j = i + 1; j < iq; ++j) acc -= R[(size_t)j * n + i] * r[j];
@@ -558,8 +608,7 @@ static int gi_solve(int n, int m, const double *C, const double *b, const double
             for (int k = 0; k < iq; ++k)
                 if (r[k] > 0.0 && u[k] / r[k] < t1) { t1 = u[k] / r[k]; pos = k; }
             if (dd2 > 1e-24 * dd) {
-                double zn = 0.0;
-                for (int k = 0; k < n; ++k) zn += z[k] * np_[k];
+                double zn = row_dot(C, ip, z);
                 if (zn > 0.0) t2 = -sp / zn;
             }
             double t = t1 < t2 ? t1 : t2;
@@ -581,8 +630,7 @@ static int gi_solve(int n, int m, const double *C, const double *b, const double
             }
             on[act[pos]] = 0;                                  /* partial step: a blocking one leaves */
             gi_drop(n, J, R, act, u, &iq, pos);
-            sp = -b[ip];
-            for (int k = 0; k < n; ++k) sp += np_[k] * x[k];
+            sp = row_dot(C, ip, x) - b[ip];
         }
     }
 done:
@@ -664,21 +712,34 @@ int latstab_mpc_dual(int nu, int nc, int soft, int max_iter, double margin, doub
         for (int j = 0; j < nc; ++j)
             if (!(Hss[j] > 0.0)) return 4;
     size_t nn = (size_t)n * n;
-    double *C = calloc((size_t)mmax * n + mmax * 3 + 2 * nn + 2 * (size_t)n + (size_t)nu * nu, sizeof(double));
-    int *kind = malloc(sizeof(int) * (3 * (size_t)mmax + n + 1));
-    if (!C || !kind) { free(C); free(kind); return -1; }
-    double *b = C + (size_t)mmax * n, *tol = b + mmax, *u = tol + mmax, *J = u + mmax, *R = J + nn;
-    double *x = R + nn, *w = x + n, *Li = w + n;
-    int *row = kind + mmax, *act = row + mmax;    /* kind: 0 input low, 1 input up, 2 state low, 3 state up, 4 s >= 0 */
+    double *work = calloc(mmax * 3 + 2 * nn + 2 * (size_t)n + (size_t)nu * nu + mmax, sizeof(double));
+    int *kind = malloc(sizeof(int) * (5 * (size_t)mmax + n + 1 + nu + nc));
+    const double **base = malloc(sizeof(double *) * (size_t)mmax);
+    if (!work || !kind || !base) { free(work); free(kind); free(base); return -1; }
+    double *b = work, *tol = b + mmax, *u = tol + mmax, *J = u + mmax, *R = J + nn;
+    double *x = R + nn, *w = x + n, *Li = w + n, *sg = Li + (size_t)nu * nu;
+    int *row = kind + mmax, *act = row + mmax, *len = act + n + 1 + mmax, *slack = len + mmax;
+    int *len_tv = slack + mmax, *len_hs = len_tv + nu;
+    /* kind: 0 input low, 1 input up, 2 state low, 3 state up, 4 s >= 0 */
+    for (int i = 0; i < nu; ++i) {                /* each row's last nonzero */
+        int l = nu;
+        while (l > 0 && Tv[(size_t)i * nu + l - 1] == 0.0) --l;
+        len_tv[i] = l;
+    }
+    for (int j = 0; j < nc; ++j) {
+        int l = nu;
+        while (l > 0 && HSu[(size_t)j * nu + l - 1] == 0.0) --l;
+        len_hs[j] = l;
+    }
     int m = 0;
     for (int i = 0; i < nu; ++i) {
         double scale = fmax(1.0, fmax(fabs(isfinite(lo[i]) ? lo[i] : 0.0), fabs(isfinite(hi[i]) ? hi[i] : 0.0)));
         for (int side = 0; side < 2; ++side) {
             double bound = side ? hi[i] : lo[i];
             if (!isfinite(bound)) continue;
-            double sg = side ? -1.0 : 1.0;
-            for (int k = 0; k < nu; ++k) C[(size_t)m * n + k] = sg * Tv[(size_t)i * nu + k];
-            b[m] = sg * bound; tol[m] = rtol * scale; kind[m] = side; row[m] = i; ++m;
+            double sgn = side ? -1.0 : 1.0;
+            base[m] = Tv + (size_t)i * nu; sg[m] = sgn; len[m] = len_tv[i]; slack[m] = -1;
+            b[m] = sgn * bound; tol[m] = rtol * scale; kind[m] = side; row[m] = i; ++m;
         }
     }
     for (int j = 0; j < nc; ++j) {
@@ -688,30 +749,32 @@ int latstab_mpc_dual(int nu, int nc, int soft, int max_iter, double margin, doub
         for (int side = 0; side < 2; ++side) {
             double bound = side ? h_hi[j] : h_lo[j];
             if (!isfinite(bound)) continue;
-            double sg = side ? -1.0 : 1.0;
-            for (int k = 0; k < nu; ++k) C[(size_t)m * n + k] = sg * HSu[(size_t)j * nu + k];
-            if (soft) C[(size_t)m * n + nu + j] = 1.0;
-            b[m] = sg * bound; tol[m] = rtol * band; kind[m] = 2 + side; row[m] = j; ++m;
+            double sgn = side ? -1.0 : 1.0;
+            base[m] = HSu + (size_t)j * nu; sg[m] = sgn; len[m] = len_hs[j]; slack[m] = soft ? nu + j : -1;
+            b[m] = sgn * bound; tol[m] = rtol * band; kind[m] = 2 + side; row[m] = j; ++m;
         }
     }
     int iq = 0;
     if (soft)
         for (int j = 0; j < nc; ++j) {
-            C[(size_t)m * n + nu + j] = 1.0;
+            base[m] = NULL; sg[m] = 1.0; len[m] = 0; slack[m] = nu + j;
             b[m] = 0.0; tol[m] = rtol * fmax(fabs(h_hi[j] - h_lo[j]), 1e-12); kind[m] = 4; row[m] = j;
             act[iq] = m; u[iq] = rho[j];
             ++m; ++iq;
         }
-    /* Li = L^{-1} (lower), by forward substitution column by column */
-    for (int c = 0; c < nu; ++c) {
-        for (int i = 0; i < nu; ++i) {
-            double acc = (i == c) ? 1.0 : 0.0;
-            if (i >= c) {
-                for (int k = c; k < i; ++k) acc -= L[(size_t)i * nu + k] * Li[(size_t)k * nu + c];
-                acc /= L[(size_t)i * nu + i];
-            } else acc = 0.0;
-            Li[(size_t)i * nu + c] = acc;
+    /* Li = L^{-1} (lower), by forward substitution a row at a time: row i less L[i][k] times row
+     * k for k < i (each entry's subtractions in the same order as column by column, so the same
+     * numbers; the row updates are independent, where one column's are a chain) */
+    for (int i = 0; i < nu; ++i) {
+        double *Lii = Li + (size_t)i * nu;
+        for (int c = 0; c < nu; ++c) Lii[c] = (c == i) ? 1.0 : 0.0;
+        for (int k = 0; k < i; ++k) {
+            double lik = L[(size_t)i * nu + k];
+            const double *Lik = Li + (size_t)k * nu;
+            for (int c = 0; c <= k; ++c) Lii[c] -= lik * Lik[c];
         }
+        double dii = L[(size_t)i * nu + i];
+        for (int c = 0; c <= i; ++c) Lii[c] /= dii;
     }
     /* J = L^{-T} (permuted for soft: the slack columns first), R, and the first iterate */
     int off = soft ? nc : 0;
@@ -736,7 +799,8 @@ int latstab_mpc_dual(int nu, int nc, int soft, int max_iter, double margin, doub
         x[k] = -acc;
     }
     int iters = 0;
-    int status = gi_solve(n, m, C, b, tol, J, R, act, u, &iq, x, max_iter, &iters, deadline);
+    gi_rows rows = {base, sg, b, tol, len, slack};
+    int status = gi_solve(n, m, &rows, J, R, act, u, &iq, x, max_iter, &iters, deadline);
     info[0] = iters;
     info[3] = iq;
     memset(z, 0, sizeof(double) * (nu + nc));
@@ -765,8 +829,9 @@ int latstab_mpc_dual(int nu, int nc, int soft, int max_iter, double margin, doub
     }
     if (status == 0)
         status = latstab_kkt_check(nu, nc, rtol, Hvv, g, Hss, Tv, HSu, lo, hi, z, y, info);
-    free(C);
+    free(work);
     free(kind);
+    free(base);
     return status;
 }
 
