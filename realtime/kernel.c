@@ -26,24 +26,35 @@
 
 #define AT(M, cols, i, j) ((M)[(size_t)(i) * (size_t)(cols) + (size_t)(j)])
 
-/* C (r x q) = A' (r x s)' B (s x q): C[p][q] = sum_s A[s][p] B[s][q]; accumulate when add != 0 */
-static void atb(int s, int r, int q, const double *A, const double *B, double *C, int add) {
-    for (int p = 0; p < r; ++p)
-        for (int j = 0; j < q; ++j) {
-            double acc = add ? C[p * q + j] : 0.0;
-            for (int k = 0; k < s; ++k) acc += A[k * r + p] * B[k * q + j];
-            C[p * q + j] = acc;
+/* C (r x q) = A' (r x s)' B (s x q): C[p][q] = sum_s A[s][p] B[s][q]; accumulate when add != 0.
+ * A row of C gains one row of B at a time: each entry's sum runs over s in the same order as one
+ * dot product per entry would (the same numbers), and the entries' updates are independent, so
+ * they vectorize instead of waiting on one chain of additions.  C must not overlap A or B. */
+static void atb(int s, int r, int q, const double *restrict A, const double *restrict B, double *restrict C,
+                int add) {
+    for (int p = 0; p < r; ++p) {
+        double *restrict Cp = C + (size_t)p * q;
+        if (!add)
+            for (int j = 0; j < q; ++j) Cp[j] = 0.0;
+        for (int k = 0; k < s; ++k) {
+            double a = A[(size_t)k * r + p];
+            const double *restrict Bk = B + (size_t)k * q;
+            for (int j = 0; j < q; ++j) Cp[j] += a * Bk[j];
         }
+    }
 }
 
-/* C (r x q) = A (r x s) B (s x q) */
-static void ab(int r, int s, int q, const double *A, const double *B, double *C) {
-    for (int i = 0; i < r; ++i)
-        for (int j = 0; j < q; ++j) {
-            double acc = 0.0;
-            for (int k = 0; k < s; ++k) acc += A[i * s + k] * B[k * q + j];
-            C[i * q + j] = acc;
+/* C (r x q) = A (r x s) B (s x q), row by row as in atb (C must not overlap A or B) */
+static void ab(int r, int s, int q, const double *restrict A, const double *restrict B, double *restrict C) {
+    for (int i = 0; i < r; ++i) {
+        double *restrict Ci = C + (size_t)i * q;
+        for (int j = 0; j < q; ++j) Ci[j] = 0.0;
+        for (int k = 0; k < s; ++k) {
+            double a = A[(size_t)i * s + k];
+            const double *restrict Bk = B + (size_t)k * q;
+            for (int j = 0; j < q; ++j) Ci[j] += a * Bk[j];
         }
+    }
 }
 
 /* y (r) = A (r x s) x (s) */

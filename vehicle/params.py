@@ -29,6 +29,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from .records import cached_hash
 from .datafiles import read_toml, shipped
 from .schemas import QUANTITIES, suggest, validate
 
@@ -62,6 +63,7 @@ _HEIGHTS = ("h_cg", "h_s", "h_ra")
 _NEEDED_BY_EV_ONLY = ("I_w",)
 
 
+@cached_hash
 @dataclass(frozen=True, kw_only=True)
 class VehicleParams:
     """Physical parameters of one vehicle, SI units.

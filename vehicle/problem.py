@@ -25,6 +25,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from .records import cached_hash
 from .derived import (check_speed, friction_circle_torque, rollover_coefficients, wheel_loads, wheel_slips,
                       wheel_speed_bounds, yaw_rate_bound)
 from .discretize import METHODS, discretize
@@ -47,6 +48,7 @@ class SettingsError(ValueError):
     """An MPC setting is missing or out of range."""
 
 
+@cached_hash
 @dataclass(frozen=True, kw_only=True)
 class MPCSettings:
     """Horizon, weights, actuators and constraints of one MPC.

@@ -30,3 +30,31 @@ def build_frozen(cls, **values):
     obj = object.__new__(cls)
     obj.__dict__.update(values)
     return obj
+
+
+def cached_hash(cls):
+    """A frozen dataclass whose hash is computed once per instance (the dataclass's own hash of its
+    fields, so equal records still hash equal).
+
+    Vehicle parameters and MPC settings key the caches a control step consults (a dozen lookups a
+    step); hashing their 30-70 fields costs about a microsecond each time.  The kept hash is left out
+    of pickles: a string's hash differs between processes.
+    """
+    generated = cls.__hash__
+    if generated is None:
+        raise TypeError(f"{cls.__name__} is not hashable")
+
+    def __hash__(self):
+        h = self.__dict__.get("_hash_")
+        if h is None:
+            h = generated(self)
+            self.__dict__["_hash_"] = h
+        return h
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_hash_", None)
+        return state
+
+    cls.__hash__, cls.__getstate__ = __hash__, __getstate__
+    return cls
