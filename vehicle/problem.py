@@ -476,6 +476,49 @@ def numpy_stage(p: VehicleParams, settings: MPCSettings, plant_x, W0, tire, bank
                    friction_circle_torque(p, Fz, Fy))
 
 
+def check_step_inputs(p: VehicleParams, settings: MPCSettings, plant_x, W0, *, bank: float = 0.0, kappa=0.0,
+                      y_ref: float = 0.0, psi_ref: float = 0.0, actuation=None) -> tuple:
+    """(plant_x, W0, kappa, actuation) as float arrays, or ValueError naming what is wrong: the checks
+    :func:`build_problem` makes on a step's measured inputs (shapes, finiteness, plausible states and
+    actuation, bank, reference line, curvature)."""
+    plant_x = np.asarray(plant_x, float)
+    W0 = np.asarray(W0, float)
+    names = plant_states(p)
+    if plant_x.shape != (len(names),) or W0.shape != (8,):
+        raise ValueError(f"plant state must have shape ({len(names)},) (order {names}) and W0 (8,) (order "
+                         f"{ACTUATORS}), got {plant_x.shape} and {W0.shape}")
+    # a sum is finite only if every term is (NaN and inf propagate); the elementwise test decides otherwise
+    if not math.isfinite(plant_x.sum() + W0.sum()) and not (np.isfinite(plant_x).all() and np.isfinite(W0).all()):
+        bad = [f"{n} = {v}" for n, v in zip(names, plant_x) if not math.isfinite(v)] + \
+              [f"W0 {n} = {v}" for n, v in zip(ACTUATORS, W0) if not math.isfinite(v)]
+        raise ValueError(f"plant state or actuation is not finite: {', '.join(bad)}")
+    _check_state(names, plant_x)
+    _check_actuation(p, W0)
+    for what, v, limit in (("bank", bank, 0.8), ("y_ref", y_ref, 1e7), ("psi_ref", psi_ref, 1e4)):
+        if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v)):
+            raise ValueError(f"{what} must be a finite number, got {v!r}")
+        if abs(v) >= limit:
+            raise ValueError(f"{what} must be within +-{limit:g}, got {v!r}")
+    kap = np.asarray(kappa, float)
+    if not (kap.ndim == 0 or kap.shape == (settings.N,)) or not np.isfinite(kap).all() or np.abs(kap).max() > 1.0:
+        raise ValueError(f"kappa must be a finite curvature within +-1 1/m, scalar or ({settings.N},), got {kappa!r}")
+    if actuation is not None:
+        actuation = np.asarray(actuation, float)
+        if actuation.shape != (8,) or not np.isfinite(actuation).all():
+            raise ValueError(f"actuation must be 8 finite values (order {ACTUATORS}), got {actuation!r}")
+    return plant_x, W0, kap, actuation
+
+
+def reference_rows(x_ref, n: int, N: int) -> np.ndarray:
+    """The reference per stage (N, n) from a held (n,) or a per-stage (N, n) one; ValueError otherwise."""
+    x_ref = np.asarray(x_ref, float)
+    if x_ref.shape == (n,):
+        x_ref = _repeat(x_ref.copy(), N)       # a copy: the caller's array may change after this step
+    if x_ref.shape != (N, n) or not np.isfinite(x_ref).all():
+        raise ValueError(f"x_ref must be finite with shape ({n},) or ({N}, {n}), got {x_ref.shape}")
+    return x_ref
+
+
 def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, W0: np.ndarray,
                   x_ref: np.ndarray, *, tire=None, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
                   psi_ref: float = 0.0, previous_plan: tuple | None = None, measured_x: np.ndarray | None = None,
@@ -522,34 +565,12 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         caps) as :func:`numpy_stage` returns them, or None to take the numpy path
         (the realtime controller passes its compiled ``realtime.kernel.stage``).
     """
-    plant_x = np.asarray(plant_x, float)
-    W0 = np.asarray(W0, float)
+    plant_x, W0, kap, actuation = check_step_inputs(p, settings, plant_x, W0, bank=bank, kappa=kappa, y_ref=y_ref,
+                                                   psi_ref=psi_ref, actuation=actuation)
     names = plant_states(p)
-    if plant_x.shape != (len(names),) or W0.shape != (8,):
-        raise ValueError(f"plant state must have shape ({len(names)},) (order {names}) and W0 (8,) (order "
-                         f"{ACTUATORS}), got {plant_x.shape} and {W0.shape}")
-    # a sum is finite only if every term is (NaN and inf propagate); the elementwise test decides otherwise
-    if not math.isfinite(plant_x.sum() + W0.sum()) and not (np.isfinite(plant_x).all() and np.isfinite(W0).all()):
-        bad = [f"{n} = {v}" for n, v in zip(names, plant_x) if not math.isfinite(v)] + \
-              [f"W0 {n} = {v}" for n, v in zip(ACTUATORS, W0) if not math.isfinite(v)]
-        raise ValueError(f"plant state or actuation is not finite: {', '.join(bad)}")
-    _check_state(names, plant_x)
-    _check_actuation(p, W0)
-    for what, v, limit in (("bank", bank, 0.8), ("y_ref", y_ref, 1e7), ("psi_ref", psi_ref, 1e4)):
-        if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v)):
-            raise ValueError(f"{what} must be a finite number, got {v!r}")
-        if abs(v) >= limit:
-            raise ValueError(f"{what} must be within +-{limit:g}, got {v!r}")
-    kap = np.asarray(kappa, float)
-    if not (kap.ndim == 0 or kap.shape == (settings.N,)) or not np.isfinite(kap).all() or np.abs(kap).max() > 1.0:
-        raise ValueError(f"kappa must be a finite curvature within +-1 1/m, scalar or ({settings.N},), got {kappa!r}")
     u = check_speed(plant_x[names.index("u")])
     N = settings.N
     tire = tire or _default_tire(p)          # once here, not in every stage's operating point
-    if actuation is not None:
-        actuation = np.asarray(actuation, float)
-        if actuation.shape != (8,) or not np.isfinite(actuation).all():
-            raise ValueError(f"actuation must be 8 finite values (order {ACTUATORS}), got {actuation!r}")
     if settings.dead_time:
         # the commands already sent act for the dead time: start the plan where they take the car
         from .plant import Environment, Plant
@@ -621,11 +642,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         Dd = np.stack([d.Dd for d in stages])
         Cphi = np.stack([d.Cd_phi for d in stages])
         Ckap = np.stack([d.Cd_kappa for d in stages])
-    x_ref = np.asarray(x_ref, float)
-    if x_ref.shape == (n,):
-        x_ref = _repeat(x_ref.copy(), N)       # a copy: the caller's array may change after this step
-    if x_ref.shape != (N, n) or not np.isfinite(x_ref).all():
-        raise ValueError(f"x_ref must be finite with shape ({n},) or ({N}, {n}), got {x_ref.shape}")
+    x_ref = reference_rows(x_ref, n, N)
     Q, R, P = st["Q"], st["R"], st["P"]
     if P is None:
         P = solve_discrete_are(d0.Ad, d0.Bd @ G, Q, R)
