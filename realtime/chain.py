@@ -192,6 +192,21 @@ class SolveChain:
             self._needs_slack = bool(sol.slack.max(initial=0.0) > self.SLACK_USED)
         return sol
 
+    def record_unconstrained(self) -> None:
+        """What answering by the unconstrained optimum leaves behind, when it was found outside
+        :meth:`solve` (:mod:`realtime.fused`): no working set to shift."""
+        self.last_hard = None
+        self._ws = None
+
+    def record_dual(self, st, qp, sol: QPSolution, tried: tuple) -> None:
+        """What answering by the dual method leaves behind, when it ran outside :meth:`solve`
+        (:mod:`realtime.fused`): its attempts, whether plans need slack, the working set to shift.
+        ``st`` is the QP's structure and ``qp`` the QP, or a callable building it when needed."""
+        self.last_hard = None
+        self.last_dual = tuple(tried)
+        self._note_slack(sol.slack)
+        self._ws = (st, qp, sol.z) if "active-set" not in self.skip else None
+
     def _dual(self, qp: CondensedQP) -> QPSolution | None:
         """The compiled dual active-set method: the slack-free QP (unless plans need slack), then
         the full one when that is infeasible or a violation would pay; None when neither is optimal."""
@@ -229,7 +244,11 @@ class SolveChain:
         """The previous optimum's active set shifted one stage (the plan moves on), else as it was (a
         violation the next state cannot avoid stays on the first stage); None when neither holds."""
         st = qp.structure
-        ws = activeset.working_set(self._ws[1], self._ws[2])
+        prev_qp = self._ws[1]
+        if callable(prev_qp):          # built on demand (realtime.fused)
+            prev_qp = prev_qp()
+            self._ws = (self._ws[0], prev_qp, self._ws[2])
+        ws = activeset.working_set(prev_qp, self._ws[2])
         sol = activeset.solve_working_set(qp, activeset.shift(ws, st.N, st.m, st.c), self.CERT_MARGIN,
                                           max_updates=self.ACTIVE_SET_UPDATES)
         if sol is None:

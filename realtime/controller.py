@@ -28,6 +28,7 @@ from vehicle.tires import make_tire
 
 from . import kernel
 from .backends import make_backend
+from .fused import FusedStep
 from .qp import QPSolution, build_qp, shift_duals, stabilizing_gain, to_decisions
 
 #: Slack above this (physical units, relative to the bound) counts as used.
@@ -119,6 +120,9 @@ class RealtimeMPC:
     """
 
     refresh_gain = False
+    #: take a step whose problem is time invariant through one compiled call (:mod:`realtime.fused`)
+    #: where it can; False: always the chain of separate calls
+    fused = True
 
     def __init__(self, params, settings: MPCSettings, tire=None, backend: str = "osqp", max_iter: int = 10000,
                  time_limit: float | None = None, tol: float = 1e-7):
@@ -130,6 +134,7 @@ class RealtimeMPC:
         else:
             opts["tol"] = tol
         self.backend = make_backend(backend, **opts)
+        self._fused = FusedStep(self)
         self.reset()
 
     def reset(self) -> None:
@@ -143,42 +148,51 @@ class RealtimeMPC:
         """One control step at the measured plant state; see :func:`vehicle.problem.build_problem`
         (``actuation``: what the actuators do now, when a servo lags W0)."""
         t0 = time.perf_counter()
-        prev = self._prev
-        prev_plan = None if prev is None else (prev.plan_x, prev.problem.increments(prev.plan_u), prev.problem.W0)
-        problem = build_problem(self.params, self.settings, plant_x, W0, x_ref, tire=self.tire, bank=bank,
-                                kappa=kappa, y_ref=y_ref, psi_ref=psi_ref, previous_plan=prev_plan,
-                                zoh=kernel.zoh if kernel.enabled and kernel.available() else None,
-                                stage=kernel.stage, actuation=actuation)
-        if self.estimator is not None:
-            problem = with_disturbance(problem, self.estimator.update(problem))
-        t1 = time.perf_counter()
-        if self._K is None or self.refresh_gain:
-            self._K = stabilizing_gain(problem)
-        t_gain = time.perf_counter()
-        # while the plans meet every row the cost's minimizer is the optimum: found without condensing
-        # (tried first at the start and after a step that ended there; after one that bound a row, the
-        # condensed QP is built at once)
-        uncondensed = getattr(self.backend, "solve_uncondensed", None)
-        last = None if self._prev is None else self._prev.solution
-        first = self._prev is None or (last is not None and last.phase == "unconstrained")
-        sol = uncondensed(problem, self._K) if uncondensed is not None and first else None
-        t2 = t_cond = time.perf_counter()
-        if sol is None:
-            qp = build_qp(problem, K=self._K)
-            t_cond = time.perf_counter()
+        fused = self._fused.step(plant_x, W0, x_ref, bank=bank, kappa=kappa, y_ref=y_ref, psi_ref=psi_ref,
+                                 actuation=actuation) if self.fused and self._fused.usable() else None
+        self._fused.last_answered = fused is not None
+        if fused is not None:                   # one compiled call (realtime.fused)
+            problem, sol, (t_build, t_condense, _) = fused
+            t3 = time.perf_counter()
+            timings = {"build": t_build, "condense": t_condense, "solve": (t3 - t0) - t_build - t_condense}
+        else:
             prev = self._prev
+            prev_plan = None if prev is None else (prev.plan_x, prev.problem.increments(prev.plan_u), prev.problem.W0)
+            problem = build_problem(self.params, self.settings, plant_x, W0, x_ref, tire=self.tire, bank=bank,
+                                    kappa=kappa, y_ref=y_ref, psi_ref=psi_ref, previous_plan=prev_plan,
+                                    zoh=kernel.zoh if kernel.enabled and kernel.available() else None,
+                                    stage=kernel.stage, actuation=actuation)
+            if self.estimator is not None:
+                problem = with_disturbance(problem, self.estimator.update(problem))
+            t1 = time.perf_counter()
+            if self._K is None or self.refresh_gain:
+                self._K = stabilizing_gain(problem)
+            t_gain = time.perf_counter()
+            # while the plans meet every row the cost's minimizer is the optimum: found without condensing
+            # (tried first at the start and after a step that ended there; after one that bound a row, the
+            # condensed QP is built at once)
+            uncondensed = getattr(self.backend, "solve_uncondensed", None)
+            last = None if self._prev is None else self._prev.solution
+            first = self._prev is None or (last is not None and last.phase == "unconstrained")
+            sol = uncondensed(problem, self._K) if uncondensed is not None and first else None
+            t2 = t_cond = time.perf_counter()
+            if sol is None:
+                qp = build_qp(problem, K=self._K)
+                t_cond = time.perf_counter()
 
-            def warm():
-                """The previous plan and duals shifted one stage: OSQP's start (not needed by the shortcuts)."""
-                sol = prev.solution if prev is not None else None
-                if sol is None or sol.z is None or sol.z.shape[0] != qp.structure.n_z:
-                    return None, None
-                u_w = np.vstack([prev.plan_u[1:], prev.plan_u[-1:]])
-                s_w = np.vstack([prev.slack[1:], prev.slack[-1:]])
-                x_w = np.concatenate([to_decisions(qp, u_w), s_w.ravel()])
-                return x_w, (shift_duals(qp.structure, sol.y) if sol.y is not None else None)
-            sol = self.backend.solve(qp, warm=warm)
-        t3 = time.perf_counter()
+                def warm():
+                    """The previous plan and duals shifted one stage: OSQP's start (not needed by the shortcuts)."""
+                    sol = prev.solution if prev is not None else None
+                    if sol is None or sol.z is None or sol.z.shape[0] != qp.structure.n_z:
+                        return None, None
+                    u_w = np.vstack([prev.plan_u[1:], prev.plan_u[-1:]])
+                    s_w = np.vstack([prev.slack[1:], prev.slack[-1:]])
+                    x_w = np.concatenate([to_decisions(qp, u_w), s_w.ravel()])
+                    return x_w, (shift_duals(qp.structure, sol.y) if sol.y is not None else None)
+                sol = self.backend.solve(qp, warm=warm)
+            t3 = time.perf_counter()
+            timings = {"build": t1 - t0, "condense": (t_gain - t1) + (t_cond - t2),
+                       "solve": (t2 - t_gain) + (t3 - t_cond)}
         flags = ["rescued"] if sol.phase == "rescue" else []
         if sol.status == "optimal" or sol.status == "inaccurate":
             if sol.status == "inaccurate":
@@ -214,8 +228,7 @@ class RealtimeMPC:
         result = StepResult(
             command=command, increment=increment, plan_u=u_plan, plan_x=X, status=sol.status,
             flags=tuple(flags), iterations=sol.iterations, solve_time=sol.solve_time, step_time=0.0,
-            timings={"build": t1 - t0, "condense": (t_gain - t1) + (t_cond - t2),
-                     "solve": (t2 - t_gain) + (t3 - t_cond)}, slack=slack,
+            timings=timings, slack=slack,
             max_slack=dict(zip(problem.constraint_names, slack.max(axis=0, initial=0.0).tolist())),
             cost=float(cost), problem=problem, solution=sol if not fallback else None,
             message=message, disturbance=None if self.estimator is None else self.estimator.estimate,

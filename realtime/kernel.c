@@ -655,7 +655,7 @@ done:
 /* The full exact-penalty QP's KKT conditions at (z, y) (OSQP's rows and signs): stationarity
  * relative to the gradient's scale (info[1], at most 1e-8), each row's violation relative to its
  * tolerance rtol x its scale (info[2], at most 10), and every multiplier on its row's side.
- * Returns 0 when they hold, 6 when not: latstab_mpc_dual returns no point that fails it. */
+ * Returns 0 when they hold, 6 when not (-1 out of memory): latstab_mpc_dual returns no point that fails it. */
 int latstab_kkt_check(int nu, int nc, double rtol, const double *Hvv, const double *g, const double *Hss,
                       const double *Tv, const double *HSu, const double *lo, const double *hi,
                       const double *z, const double *y, double *info) {
@@ -663,27 +663,33 @@ int latstab_kkt_check(int nu, int nc, double rtol, const double *Hvv, const doub
     const double *v = z, *s = z + nu, *yup = y + nu, *ylo = y + nu + nc, *ys = y + nu + 2 * nc;
     double scale = 1.0, stat = 0.0, viol = 0.0;
     for (int i = 0; i < nu + nc; ++i) scale = fmax(scale, fabs(g[i]));
-    for (int i = 0; i < nu; ++i) {
-        double hv = 0.0, acc;
-        for (int k = 0; k < nu; ++k) hv += Hvv[(size_t)i * nu + k] * v[k];
-        scale = fmax(scale, fabs(hv));
-        acc = hv + g[i];
-        for (int k = 0; k < nu; ++k) acc += Tv[(size_t)k * nu + i] * y[k];
-        for (int j = 0; j < nc; ++j) acc += HSu[(size_t)j * nu + i] * (yup[j] + ylo[j]);
-        stat = fmax(stat, fabs(acc));
+    /* A'y of the input and state rows, a row at a time (most multipliers are zero) */
+    double *aty = calloc((size_t)nu + 1, sizeof(double));
+    if (!aty) return -1;
+    for (int k = 0; k < nu; ++k)
+        if (y[k] != 0.0)
+            for (int i = 0; i < nu; ++i) aty[i] += Tv[(size_t)k * nu + i] * y[k];
+    for (int j = 0; j < nc; ++j) {
+        double w = yup[j] + ylo[j];
+        if (w != 0.0)
+            for (int i = 0; i < nu; ++i) aty[i] += HSu[(size_t)j * nu + i] * w;
     }
+    for (int i = 0; i < nu; ++i) {
+        double hv = dotn(Hvv + (size_t)i * nu, v, nu);
+        scale = fmax(scale, fabs(hv));
+        stat = fmax(stat, fabs(hv + g[i] + aty[i]));
+    }
+    free(aty);
     for (int j = 0; j < nc; ++j)
         stat = fmax(stat, fabs(Hss[j] * s[j] + rho[j] - yup[j] + ylo[j] + ys[j]));
     for (int i = 0; i < nu; ++i) {
-        double tv = 0.0;
-        for (int k = 0; k < nu; ++k) tv += Tv[(size_t)i * nu + k] * v[k];
+        double tv = dotn(Tv + (size_t)i * nu, v, nu);
         double scl = rtol * fmax(1.0, fmax(fabs(isfinite(lo[i]) ? lo[i] : 0.0), fabs(isfinite(hi[i]) ? hi[i] : 0.0)));
         viol = fmax(viol, fmax(lo[i] - tv, tv - hi[i]) / scl);
         if ((y[i] > 0 && hi[i] - tv > 10 * scl) || (y[i] < 0 && tv - lo[i] > 10 * scl)) viol = fmax(viol, 1e3);
     }
     for (int j = 0; j < nc; ++j) {
-        double hv = 0.0;
-        for (int k = 0; k < nu; ++k) hv += HSu[(size_t)j * nu + k] * v[k];
+        double hv = dotn(HSu + (size_t)j * nu, v, nu);
         double scl = rtol * fmax(fabs(h_hi[j] - h_lo[j]), 1e-12);
         viol = fmax(viol, fmax(hv - s[j] - h_hi[j], h_lo[j] - hv - s[j]) / scl);
         viol = fmax(viol, -s[j] / scl);
@@ -909,23 +915,17 @@ int latstab_unconstrained(int nu, int nc, const double *Hvv, const double *g, co
     for (int i = 0; i < nu; ++i) v[i] = -g[i];
     chol_solve(nu, L, v, 1);                    /* v = -Hvv^{-1} g */
     double f = constant;
-    for (int i = 0; i < nu; ++i) {
-        double hv = 0.0;
-        for (int k = 0; k < nu; ++k) hv += Hvv[(size_t)i * nu + k] * v[k];
-        f += v[i] * (0.5 * hv + g[i]);
-    }
+    for (int i = 0; i < nu; ++i) f += v[i] * (0.5 * dotn(Hvv + (size_t)i * nu, v, nu) + g[i]);
     *obj = f;
     if (!isfinite(f)) return -1;
     int feasible = 1;
     for (int i = 0; i < nu; ++i) {
-        double acc = 0.0;
-        for (int k = 0; k <= i && k < nu; ++k) acc += Tv[(size_t)i * nu + k] * v[k];
+        double acc = dotn(Tv + (size_t)i * nu, v, i + 1);       /* Tv is block lower triangular */
         u[i] = acc + free_u[i];
         if (acc < lo[i] || acc > hi[i]) feasible = 0;
     }
     for (int j = 0; j < nc && feasible; ++j) {
-        double acc = 0.0;
-        for (int k = 0; k < nu; ++k) acc += HSu[(size_t)j * nu + k] * v[k];
+        double acc = dotn(HSu + (size_t)j * nu, v, nu);
         if (acc > hi[nu + j] || acc < lo[nu + nc + j]) feasible = 0;
     }
     return feasible ? 0 : 1;
@@ -1088,4 +1088,181 @@ int latstab_lq_unconstrained(int N, int n, int m, int c, int ltv, const double *
     }
     free(buf);
     return rc;
+}
+
+/* ------------------------------------------------------------------------------------------
+ * One control step of a time-invariant problem in one call (realtime/fused.py): the first
+ * stage's model (latstab_stage), the horizon's B and affine terms, the decision bounds about W0
+ * (torque caps and friction circle), then the exact phases of realtime/chain.py in its order:
+ * the unconstrained optimum by Riccati (lq_first) or, condensed (latstab_condense_lti), the
+ * unconstrained optimum and the dual active set (slack-free, then the full QP when that is
+ * infeasible or priced above rho), and the plan's states.
+ *
+ * ptrs: io, the stage's iopt, the model structure's Astruct, BL, T_fixed, E_direct, C_phi, C_kappa,
+ *      cst, and LAPACK's dpotrf (or NULL).
+ * io:  N, n, m, c, ntq, dual budget, caps (x0 to the stage), friction circle, the plant state's
+ *      size np, then the torque decisions' rows (ntq) and wheels (ntq).
+ * cst (read-only, packed once): K (m x n), Q, P (n x n), R (m x m), H (c x n), hlb, hub, rho (c),
+ *      Hss (N c), lo_abs, hi_abs (m), TG (8 x m), the plant state's limits (np), W0's limits with
+ *      their tolerance (8, 8).
+ * stp: the stage's dp (ST_SIZE), x0 (n), xref (N x n), kappa (N), W0 (8), bank, W_dec (m), the plant state (np), y_ref, psi_ref.
+ * out: the stage's outputs (2 nn + 20 n + 40), B (n x m), aff (N x n), lo, hi (m), U (N x m),
+ *      X ((N+1) x n), z (nu + nc), y (nu + 3 nc), info (16).
+ * qpb: L (nu x nu), Hvv (nu x nu), g (nu + nc), Tv (nu x nu), HSu (nc x nu), e (N n), t (N m),
+ *      constant, lo, hi (nu + 3 nc each): the condensed QP (OSQP's rows), written only when
+ *      the Riccati shortcut did not answer.
+ * info: phase (1 Riccati, 2 unconstrained, 3 dual), iterations, objective, the dual's attempts
+ *      (code, iterations) x 2 (code -9: not tried), stationarity and violation of the KKT check,
+ *      seconds of stage + assembly, condensing, solving; [15] whether the condensed QP was built.
+ * Returns 0 when a phase answered; 10 the stage failed (not finite), 11 empty decision bounds,
+ * 12 Hvv not positive definite, 13 the dual did not answer, 14 an input is not finite or beyond
+ * its limit (the caller's checks then say which, as realtime/fused.py does), -1 memory.  The caller then takes
+ * the step through the chain of separate calls, which reports each case as it does.
+ * ------------------------------------------------------------------------------------------ */
+int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs, const double *stp_all,
+                 double *out, double *qpb) {
+    double t0 = now_s();
+    const int *io = ptrs[0], *iopt = ptrs[1];
+    const double *Astruct = ptrs[2], *BL = ptrs[3], *Tfix = ptrs[4], *Edir = ptrs[5], *Cphi_s = ptrs[6];
+    const double *Ckap_s = ptrs[7], *cst = ptrs[8];
+    void *potrf = ptrs[9];
+    const double *dp = stp_all, *stp = stp_all + ST_SIZE;
+    int N = io[0], n = io[1], m = io[2], c = io[3], ntq = io[4], budget = io[5], caps = io[6], fric = io[7];
+    int np_ = io[8];
+    const int *tq = io + 9, *tw = io + 9 + ntq;
+    int nu = N * m, nc = N * c;
+    size_t nn = (size_t)n * n;
+    const double *K = cst, *Q = K + (size_t)m * n, *P = Q + nn, *R = P + nn, *H = R + (size_t)m * m;
+    const double *hlb = H + (size_t)c * n, *hub = hlb + c, *rho = hub + c, *Hss = rho + c;
+    const double *lo_abs = Hss + nc, *hi_abs = lo_abs + m, *TG = hi_abs + m, *xlim = TG + 8 * m;
+    const double *wlo = xlim + np_, *whi = wlo + 8;
+    const double *x0 = stp, *xref = x0 + n, *kappa = xref + (size_t)N * n, *W0 = kappa + N;
+    double bank = W0[8];
+    const double *Wdec = W0 + 9, *xp = Wdec + m;
+    /* the inputs, as vehicle.problem.check_step_inputs checks them (it names the fault) */
+    for (int i = 0; i < np_; ++i)
+        if (!(fabs(xp[i]) <= xlim[i])) return 14;
+    for (int i = 0; i < 8; ++i)
+        if (!(W0[i] >= wlo[i] && W0[i] <= whi[i])) return 14;
+    if (!(fabs(bank) < 0.8) || !(fabs(xp[np_]) < 1e7) || !(fabs(xp[np_ + 1]) < 1e4)) return 14;
+    for (int k = 0; k < N; ++k)
+        if (!(fabs(kappa[k]) <= 1.0)) return 14;
+    for (int i = 0; i < N * n; ++i)
+        if (!isfinite(xref[i])) return 14;
+    double *S = out, *Ad = S, *Ed = Ad + nn, *Dd = Ed + 8 * n, *Cdp = Dd + n, *Cdk = Cdp + n;
+    double *cap = S + 2 * nn + 20 * (size_t)n + 28;
+    double *B = S + 2 * nn + 20 * (size_t)n + 40, *aff = B + (size_t)n * m, *lo = aff + (size_t)N * n, *hi = lo + m;
+    double *U = hi + m, *X = U + nu, *z = X + (size_t)(N + 1) * n, *y = z + nu + nc, *info = y + nu + 3 * nc;
+    for (int i = 0; i < 16; ++i) info[i] = 0.0;
+    info[3] = info[5] = -9;
+    if (latstab_stage(iopt, dp, caps ? x0 : NULL, Astruct, BL, Tfix, Edir, Cphi_s, Ckap_s, S) != 0) return 10;
+    /* B = Ed TG; aff_k = Ed W0 + Dd + Cd_phi bank + kappa_k Cd_kappa */
+    ab(n, 8, m, Ed, TG, B);
+    double EW[16];
+    ax(n, 8, Ed, W0, EW);
+    for (int k = 0; k < N; ++k)
+        for (int i = 0; i < n; ++i) aff[(size_t)k * n + i] = EW[i] + Dd[i] + Cdp[i] * bank + kappa[k] * Cdk[i];
+    /* the decisions' bounds about W0 */
+    for (int i = 0; i < m; ++i) { lo[i] = lo_abs[i] - Wdec[i]; hi[i] = hi_abs[i] - Wdec[i]; }
+    for (int r = 0; r < ntq; ++r) {
+        int i = tq[r], w = tw[r];
+        double q0 = Wdec[i];
+        if (fric) {
+            lo[i] = fmax(lo[i], -cap[8 + w] - q0);
+            hi[i] = fmin(hi[i], cap[8 + w] - q0);
+        }
+        if (caps) {
+            lo[i] = fmax(lo[i], -cap[4 + w] - q0);
+            hi[i] = fmin(hi[i], cap[w] - q0);
+        }
+    }
+    for (int i = 0; i < m; ++i)
+        if (lo[i] > hi[i]) return 11;
+    double t1 = now_s();
+    info[12] = t1 - t0;
+    memset(z, 0, sizeof(double) * (nu + nc));
+    memset(y, 0, sizeof(double) * (nu + 3 * nc));
+    for (int k = 0; k < N; ++k)
+        for (int j = 0; j < c; ++j) y[nu + 2 * nc + k * c + j] = -rho[j];     /* the s >= 0 rows: the prices */
+    if (lq_first && !needs_slack) {
+        double obj = 0.0;
+        int rc = latstab_lq_unconstrained(N, n, m, c, 0, Ad, B, aff, x0, xref, Q, P, R, H, hlb, hub, lo, hi, U, X,
+                                          &obj);
+        if (rc == 0) {
+            for (int k = 0; k < N; ++k)              /* v = u + K x */
+                for (int i = 0; i < m; ++i) {
+                    double acc = 0.0;
+                    for (int j = 0; j < n; ++j) acc += X[(size_t)k * n + j] * K[(size_t)i * n + j];
+                    z[k * m + i] = U[k * m + i] + acc;
+                }
+            info[0] = 1; info[2] = obj; info[14] = now_s() - t1;
+            return 0;
+        }
+    }
+    /* the condensed QP */
+    double *L = qpb, *Hvv = L + (size_t)nu * nu, *g = Hvv + (size_t)nu * nu, *Tv = g + nu + nc;
+    double *HSu = Tv + (size_t)nu * nu, *e = HSu + (size_t)nc * nu, *t = e + (size_t)N * n, *cons = t + nu;
+    double *qlo = cons + 1, *qhi = qlo + nu + 3 * nc;
+    for (int i = 0; i < nc; ++i) {
+        qlo[nu + i] = -INFINITY; qlo[nu + 2 * nc + i] = 0.0;
+        qhi[nu + nc + i] = INFINITY; qhi[nu + 2 * nc + i] = INFINITY;
+    }
+    for (int k = 0; k < N; ++k)
+        for (int j = 0; j < c; ++j) g[nu + k * c + j] = rho[j];
+    if (latstab_condense_lti(N, n, m, c, Ad, B, K, aff, x0, xref, Q, P, R, H, hlb, hub, lo, hi, Hvv, g, Tv, HSu, e,
+                             t, qlo, qhi, qlo + nu + nc, qhi + nu, cons) != 0)
+        return -1;
+    info[15] = 1;
+    double t2 = now_s();
+    info[13] = t2 - t1;
+    double *v = z;
+    if (!needs_slack) {
+        double obj = 0.0;
+        int rc = latstab_unconstrained(nu, nc, Hvv, g, Tv, HSu, qlo, qhi, t, *cons, L, v, U, &obj, potrf);
+        if (rc < 0) return 12;
+        if (rc == 0) {
+            latstab_rollout(N, n, m, 0, Ad, B, aff, x0, U, X);
+            for (int i = 0; i < nc; ++i) y[nu + 2 * nc + i] = -g[nu + i];
+            info[0] = 2; info[2] = obj; info[14] = now_s() - t2;
+            return 0;
+        }
+    } else {
+        if (potrf) {
+            char uplo = 'U';
+            int n_ = nu, inf_ = 0;
+            memcpy(L, Hvv, sizeof(double) * (size_t)nu * nu);
+            ((potrf_fn)potrf)(&uplo, &n_, L, &n_, &inf_);
+            if (inf_ != 0) return 12;
+            for (int i = 0; i < nu; ++i)
+                for (int j = i + 1; j < nu; ++j) L[(size_t)i * nu + j] = 0.0;
+        } else if (chol_factor(nu, Hvv, L) != 0) {
+            return 12;
+        }
+    }
+    double dinfo[4];
+    int rc = 13, tries = 0, soft = needs_slack ? 1 : 0;
+    for (; soft <= 1; ++soft) {
+        rc = latstab_mpc_dual(nu, nc, soft, budget, margin, 1e-9, 0.0, L, Hvv, g, Hss, Tv, HSu, qlo, qhi, z, y,
+                              dinfo);
+        info[3 + 2 * tries] = rc;
+        info[4 + 2 * tries] = dinfo[0];
+        info[1] += dinfo[0];
+        ++tries;
+        if (rc == 0 || soft || (rc != 1 && rc != 5)) break;
+    }
+    info[14] = now_s() - t2;
+    if (rc != 0) return 13;
+    info[10] = dinfo[1];
+    info[11] = dinfo[2];
+    /* u = Tv v + t, the objective of z = [v, s], the plan's states */
+    double f = *cons;
+    for (int i = 0; i < nu; ++i) {
+        U[i] = dotn(Tv + (size_t)i * nu, v, nu) + t[i];
+        f += v[i] * (0.5 * dotn(Hvv + (size_t)i * nu, v, nu) + g[i]);
+    }
+    for (int j = 0; j < nc; ++j) f += z[nu + j] * (0.5 * Hss[j] * z[nu + j] + g[nu + j]);
+    info[0] = 3; info[2] = f;
+    latstab_rollout(N, n, m, 0, Ad, B, aff, x0, U, X);
+    info[14] = now_s() - t2;
+    return 0;
 }

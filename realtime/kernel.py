@@ -50,6 +50,7 @@ _UNC = None
 _ROLLOUT = None
 _KKT = None
 _LQ = None
+_STEP = None
 _TRIED = False
 #: why the kernel is or is not in use (for ``latstab bench`` and error reports)
 status = "not loaded yet"
@@ -65,7 +66,7 @@ def _build(target: Path) -> None:
 
 
 def _load():
-    global _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _KKT, _LQ, _TRIED, status
+    global _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _KKT, _LQ, _STEP, _TRIED, status
     _TRIED = True
     if os.environ.get(ENV_SWITCH, "1") == "0":
         status = f"disabled by {ENV_SWITCH}=0"
@@ -103,7 +104,10 @@ def _load():
     lq = lib.latstab_lq_unconstrained
     lq.restype = ctypes.c_int
     lq.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 16
-    _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _KKT, _LQ = fn, z, s, q, c, ro, kk, lq
+    st = lib.latstab_step
+    st.restype = ctypes.c_int
+    st.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 4
+    _LIB, _ZOH, _STAGE, _DUAL, _UNC, _ROLLOUT, _KKT, _LQ, _STEP = fn, z, s, q, c, ro, kk, lq, st
     status = f"compiled ({target})"
     return fn
 

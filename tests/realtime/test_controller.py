@@ -354,6 +354,7 @@ def test_an_inaccurate_answer_is_applied_and_flagged_not_replaced(monkeypatch):
     p, s, x = _dallara_case(r0=0.1)
     mpc = RealtimeMPC(p, s)
     first = mpc.step(x, np.zeros(8), np.zeros(6))
+    mpc.fused = False          # the chain's own calls are replaced below (the one-call path makes none)
     monkeypatch.setattr(mpc.backend, "solve_uncondensed", lambda *a, **k: None)
     real = mpc.backend.solve
     monkeypatch.setattr(mpc.backend, "solve", lambda qp, warm=None: dc.replace(real(qp, warm=warm), status="inaccurate"))
@@ -372,6 +373,7 @@ def test_a_non_finite_answer_is_replaced_and_no_longer_called_inaccurate(monkeyp
     p, s, x = _dallara_case(r0=0.1)
     mpc = RealtimeMPC(p, s)
     first = mpc.step(x, np.zeros(8), np.zeros(6))
+    mpc.fused = False          # the chain's own calls are replaced below (the one-call path makes none)
     monkeypatch.setattr(mpc.backend, "solve_uncondensed", lambda *a, **k: None)
     real = mpc.backend.solve
 

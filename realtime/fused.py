@@ -1,0 +1,251 @@
+"""One control step in one compiled call: the realtime controller's fast path.
+
+Model card
+----------
+Where the step's problem is time invariant (the paper's linearization at the measured state, ZOH,
+no dead time, no steer-rate form, no disturbance estimate) and the compiled kernel is loaded,
+:class:`FusedStep` hands the measured state to ``latstab_step`` (``realtime/kernel.c``), which does
+in one foreign call what the chain of separate calls does in about forty: the first stage's model
+(``latstab_stage``), the horizon's input matrix and affine terms, the decisions' bounds about W0,
+then the exact phases of :class:`realtime.chain.SolveChain` in its order (the unconstrained optimum
+by Riccati or condensed, the dual active set on the slack-free and on the full QP) and the plan's
+states.  Python checks the inputs first (the same checks and messages as
+:func:`vehicle.problem.build_problem`) and wraps the results as the same
+:class:`~vehicle.problem.MPCProblem` and :class:`~realtime.qp.QPSolution`.
+
+It answers only when an exact phase does.  Otherwise (OSQP or the rescue is needed, the stage is
+not finite, the bounds are empty, Hvv is not positive definite) it returns None, nothing is
+changed, and the controller takes the step through the chain of separate calls, which reports
+each case as it always did.  The two paths compute the same numbers up to rounding (the products
+here are the kernel's loops where numpy calls BLAS): tests/realtime/test_fused.py compares them
+step by step along whole closed loops.
+"""
+from __future__ import annotations
+
+import time
+from functools import lru_cache
+
+import numpy as np
+
+from vehicle.derived import MIN_SPEED, check_speed
+from vehicle.models import model_state, model_structure
+from vehicle.plant import plant_states
+from vehicle.problem import (STATE_LIMITS, MPCProblem, _actuator_limits, _repeat, _state_limits, _static,
+                             check_step_inputs, reference_rows)
+from vehicle.records import build_frozen
+from vehicle.tires import TireLinearization
+
+from . import kernel
+from .qp import CondensedQP, QPSolution, structure
+
+_NUMBERS = (int, float, np.floating, np.integer)
+#: the plant speed's limit in the input checks [m/s]
+SPEED_LIMIT = STATE_LIMITS["u"]
+#: latstab_step's answers (info[0])
+PHASES = {1: "unconstrained", 2: "unconstrained", 3: "dual"}
+RAW_STATUS = {1: "unconstrained optimum meets every row (Riccati, not condensed)",
+              2: "unconstrained optimum meets every row"}
+
+
+@lru_cache(maxsize=32)
+def _layout(N: int, n: int, m: int, c: int, n_plant: int) -> dict:
+    """Sizes and offsets (in floats) of latstab_step's buffers (see kernel.c)."""
+    nu, nc, nn = N * m, N * c, n * n
+    stage = 2 * nn + 20 * n + 40
+    out = {}
+    at = stage
+    for name, size in (("B", n * m), ("aff", N * n), ("lo", m), ("hi", m), ("U", nu), ("X", (N + 1) * n),
+                       ("z", nu + nc), ("y", nu + 3 * nc), ("info", 16)):
+        out[name] = slice(at, at + size)
+        at += size
+    qp = {}
+    q = 0
+    for name, size in (("L", nu * nu), ("Hvv", nu * nu), ("g", nu + nc), ("Tv", nu * nu), ("HSu", nc * nu),
+                       ("e", N * n), ("t", nu), ("const", 1), ("lo", nu + 3 * nc), ("hi", nu + 3 * nc)):
+        qp[name] = slice(q, q + size)
+        q += size
+    return {"out": out, "out_size": at, "qp": qp, "qp_size": q, "stp_size": n + N * n + N + 9 + m + n_plant + 2}   # after the stage's dp
+
+
+class FusedStep:
+    """The one-call step of a :class:`realtime.controller.RealtimeMPC` (see the module card)."""
+
+    def __init__(self, mpc):
+        self.mpc = mpc
+        self._const = None          # (st, K, io, cst, dual budget) of the last packed constants
+        self._ptrs = None           # (struct, io, iopt, cst, table, its address) of the last pointer table
+        self._static_ok = None      # ((settings, params, tire, chain), whether they allow the path)
+        #: whether the last step was answered here (False: the chain of separate calls took it)
+        self.last_answered = False
+
+    def usable(self) -> bool:
+        """Whether this step may go through the one-call path: the controller's settings, solve
+        chain and tire law are ones it reproduces, and the first step (which computes the
+        pre-stabilizing gain) is behind."""
+        mpc = self.mpc
+        chain = mpc.backend
+        key = (mpc.settings, mpc.params, mpc.tire, chain)
+        if self._static_ok is None or self._static_ok[0] != key:
+            from .chain import SolveChain
+            s = mpc.settings
+            ok = (isinstance(chain, SolveChain) and s.linearization == "paper" and s.discretization == "zoh"
+                  and not s.dead_time and not s.steer_rate_max and kernel.available() and kernel._STEP is not None
+                  and kernel._stage_constants(mpc.params, mpc.tire) is not None)
+            self._static_ok = (key, ok)
+        return (self._static_ok[1] and mpc._K is not None and kernel.enabled and not mpc.refresh_gain
+                and mpc.estimator is None and not ({"unconstrained", "dual"} & chain.skip)
+                and chain.settings["time_limit"] >= 1e9)
+
+    def step(self, plant_x, W0, x_ref, *, bank=0.0, kappa=0.0, y_ref=0.0, psi_ref=0.0, actuation=None):
+        """(problem, solution, (build, condense, solve) seconds) of one step, or None: take the
+        step through the chain of separate calls.  Bad inputs raise as :func:`build_problem` does."""
+        t0 = time.perf_counter()
+        mpc = self.mpc
+        p, settings, chain = mpc.params, mpc.settings, mpc.backend
+        N = settings.N
+        given = dict(plant_x=plant_x, W0=W0, x_ref=x_ref, bank=bank, kappa=kappa, y_ref=y_ref, psi_ref=psi_ref,
+                     actuation=actuation)
+        # shapes and types here, values in C (latstab_step returns 14 and the full checks name the fault)
+        plant_x, W0, kap = np.asarray(plant_x, float), np.asarray(W0, float), np.asarray(kappa, float)
+        dp0, kind, index = kernel._stage_constants(p, mpc.tire)
+        if (plant_x.shape != (len(plant_states(p)),) or W0.shape != (8,) or not (kap.ndim == 0 or kap.shape == (N,))
+                or actuation is not None or not all(isinstance(v, _NUMBERS) for v in (bank, y_ref, psi_ref))):
+            return self._checked(given)
+        u = float(plant_x[index[0]])
+        if not MIN_SPEED <= u <= SPEED_LIMIT:
+            return self._checked(given)
+        struct = model_structure(p, u, settings.variant, settings.path_model)
+        states = struct.states
+        n = len(states)
+        st = _static(p, settings, states, u)
+        if st["P"] is None or n > 16 or (st["torque_rows"].size and settings.friction_circle
+                                          and not st["slip_caps"]):
+            return None
+        x_ref = np.asarray(x_ref, float)
+        if x_ref.shape == (n,):
+            x_ref = _repeat(x_ref.copy(), N)       # a copy: the caller's array may change after this step
+        elif x_ref.shape != (N, n):
+            return self._checked(given)
+        io, cst = self._constants(st, N, n, plant_x.size)
+        m, c = st["G"].shape[1], len(st["names"])
+        lay = _layout(N, n, m, c, plant_x.size)
+        x0 = model_state(p, plant_x, struct, y_ref=y_ref, psi_ref=psi_ref)
+        kap = np.full(N, float(kap)) if kap.ndim == 0 else kap.copy()
+        # the stage kernel's inputs, as realtime.kernel.stage packs them
+        iopt, iopt_caps, _, cuts = kernel._stage_options(states, struct.col_v, struct.col_r, struct.col_omega,
+                                                         struct.slip_law, kind, index.size > 5)
+        ptrs = self._pointers(struct, io, iopt_caps if st["slip_caps"] else iopt, cst)
+        k = index.size
+        # the stage kernel's dp (as kernel.stage packs it), then latstab_step's own inputs
+        stp = np.concatenate((plant_x[index], dp0[k:9], W0, (bank, settings.dt), dp0[19:], x0, x_ref.ravel(), kap, W0,
+                              (bank,), W0[st["w_index"]], plant_x, (y_ref, psi_ref)))
+        out = np.empty(lay["out_size"])
+        qpb = np.empty(lay["qp_size"])
+        first = mpc._prev is None or (mpc._prev.solution is not None and mpc._prev.solution.phase == "unconstrained")
+        t1 = time.perf_counter()
+        rc = kernel._STEP(int(first), int(chain._needs_slack), chain.CERT_MARGIN, ptrs, stp.ctypes.data,
+                          out.ctypes.data, qpb.ctypes.data)
+        t2 = time.perf_counter()
+        if rc != 0:
+            return self._checked(given) if rc == 14 else None
+        o = lay["out"]
+        info = out[o["info"]]
+        phase = int(info[0])
+        S = out[:o["B"].start]
+        Ad, Ed, Dd, Cdp, Cdk, _, _, _, tv, _ = [S[cut] for cut in cuts]
+        Ad, Ed = Ad.reshape(n, n), Ed.reshape(n, 8)
+        tires = build_frozen(TireLinearization, alpha=tv[0:4], sigma=tv[4:8], F_z=tv[8:12], F_x=tv[12:16],
+                             F_y=tv[16:20], c_alpha=tv[20:24], c_sigma=tv[24:28])
+        problem = build_frozen(
+            MPCProblem, states=states, decisions=st["decisions"], constraint_names=st["names"], N=N, dt=settings.dt,
+            A=_repeat(Ad, N), B=_repeat(out[o["B"]].reshape(n, m), N), Ed=_repeat(Ed, N), Dd=_repeat(Dd, N),
+            Cphi=_repeat(Cdp, N), Ckap=_repeat(Cdk, N), x0=x0, x_ref=x_ref, Q=st["Q"], R=st["R"], P=st["P"],
+            u_lb=out[o["lo"]], u_ub=out[o["hi"]], H=st["H"], h_lb=st["h_lb"], h_ub=st["h_ub"], rho=st["rho"],
+            G=st["G"], W0=W0, bank=float(bank), kappa=kap, rho_quadratic=st["rho_quadratic"],
+            info={"linearization": settings.linearization, "speed": u, "tires": tires, "time_invariant": True,
+                  "start_x": plant_x})
+        z, y = out[o["z"]], out[o["y"]]
+        U, X = out[o["U"]].reshape(N, m), out[o["X"]].reshape(N + 1, n)
+        nu = N * m
+        chain.last_hard = None
+        if phase == 3:
+            codes = info[3:7].tolist()
+            soft = codes[2] != -9 or bool(chain._needs_slack)
+            tried = ((int(codes[0]), int(codes[1])),) if codes[2] == -9 else \
+                ((int(codes[0]), int(codes[1])), (int(codes[2]), int(codes[3])))
+            slack = np.maximum(z[nu:], 0.0).reshape(N, c)
+            sol = QPSolution(u=U, slack=slack, status="optimal",
+                             raw_status=f"dual active set ({'full QP' if soft else 'slack-free QP'}), KKT checked",
+                             iterations=int(info[1]), solve_time=info[14], objective=float(info[2]), z=z, y=y,
+                             phase="dual", x=X)
+            K = mpc._K
+
+            def condensed(qpb=qpb, q=lay["qp"], nu=nu, nc=N * c, problem=problem, K=K):
+                """The condensed QP the dual method solved, as :class:`CondensedQP` (built only when the
+                next step shifts its working set)."""
+                return CondensedQP(structure(N, m, c), qpb[q["Hvv"]].reshape(nu, nu), cst[_cst_hss(N, n, m, c)],
+                                   qpb[q["g"]], qpb[q["Tv"]].reshape(nu, nu), qpb[q["HSu"]].reshape(nc, nu),
+                                   qpb[q["lo"]], qpb[q["hi"]], float(qpb[q["const"]][0]), None, qpb[q["e"]],
+                                   qpb[q["t"]], source=(problem, K), hvv_factor=(qpb[q["L"]].reshape(nu, nu), 0))
+            chain.record_dual(structure(N, m, c), condensed, sol, tried)
+        else:
+            sol = QPSolution(u=U, slack=np.zeros((N, c)), status="optimal", raw_status=RAW_STATUS[phase],
+                             iterations=0, solve_time=info[14], objective=float(info[2]), z=z, y=y,
+                             phase="unconstrained", x=X)
+            chain.record_unconstrained()
+        t3 = time.perf_counter()
+        return problem, sol, ((t1 - t0) + info[12], info[13], info[14] + (t3 - t2))
+
+    def _checked(self, given: dict) -> None:
+        """The step's inputs through :func:`vehicle.problem.build_problem`'s checks, which raise on
+        what the one-call path refused; None when they pass (the chain of separate calls then runs)."""
+        p, settings = self.mpc.params, self.mpc.settings
+        plant_x, _, _, _ = check_step_inputs(p, settings, given["plant_x"], given["W0"], bank=given["bank"],
+                                             kappa=given["kappa"], y_ref=given["y_ref"], psi_ref=given["psi_ref"],
+                                             actuation=given["actuation"])
+        u = check_speed(plant_x[plant_states(p).index("u")])
+        reference_rows(given["x_ref"], len(model_structure(p, u, settings.variant, settings.path_model).states),
+                       settings.N)
+        return None
+
+    def _pointers(self, struct, io: np.ndarray, iopt: np.ndarray, cst: np.ndarray) -> int:
+        """The address of latstab_step's pointer table (io, iopt, the structure's arrays, cst, dpotrf),
+        built once per structure and set of constants (the table holds what it points to)."""
+        hit = self._ptrs
+        if hit is not None and hit[0] is struct and hit[1] is io and hit[2] is iopt and hit[3] is cst:
+            return hit[5]
+        table = np.array([io.ctypes.data, iopt.ctypes.data, *kernel._struct_addresses(struct), cst.ctypes.data,
+                          kernel._lapack_pointer("dpotrf") or 0], dtype=np.uint64)
+        self._ptrs = (struct, io, iopt, cst, table, table.ctypes.data)
+        return self._ptrs[5]
+
+    def _constants(self, st: dict, N: int, n: int, n_plant: int) -> tuple:
+        """(io, cst): latstab_step's integer options and read-only constants, packed once per set of
+        static rows (the same dict while the speed is held) and gain."""
+        K = self.mpc._K
+        dual_budget = min(self.mpc.backend.DUAL_MAX_ITER, int(self.mpc.backend.settings["max_iter"]))
+        hit = self._const
+        if hit is not None and hit[0] is st and hit[1] is K and hit[4] == dual_budget:
+            return hit[2], hit[3]
+        m, c = st["G"].shape[1], len(st["names"])
+        tq, tw = st["torque_rows"], st["torque_wheels"]
+        io = np.array([N, n, m, c, tq.size, dual_budget, int(bool(st["slip_caps"])),
+                       int(bool(self.mpc.settings.friction_circle)), n_plant, *tq, *tw], dtype=np.int32)
+        p = self.mpc.params
+        _, _, w_lo, w_hi = _actuator_limits(p)
+        Hss = (2 * np.tile(st["rho_quadratic"], N) if st["rho_quadratic"] is not None else np.zeros(N * c))
+        cst = np.concatenate([np.ravel(a) for a in (K, st["Q"], st["P"], st["R"], st["H"], st["h_lb"], st["h_ub"],
+                                                    st["rho"], Hss, st["lo_abs"], st["hi_abs"], st["TG"],
+                                                    _state_limits(plant_states(p)), w_lo, w_hi)]).astype(float)
+        for a in (io, cst):
+            a.setflags(write=False)
+        self._const = (st, K, io, cst, dual_budget)
+        return io, cst
+
+
+@lru_cache(maxsize=32)
+def _cst_hss(N: int, n: int, m: int, c: int) -> slice:
+    """Where Hss sits in latstab_step's constants."""
+    start = m * n + 2 * n * n + m * m + c * n + 3 * c
+    return slice(start, start + N * c)
+
