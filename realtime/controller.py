@@ -8,7 +8,9 @@ trajectory mode, along the previous plan), build the problem
 :func:`realtime.kernel.stage`), condense it, and solve it: by the exact methods
 of :class:`realtime.chain.SolveChain` where they succeed, else by the
 persistent OSQP solver, its values updated and warm-started from the shifted
-previous solution (built only then).
+previous solution (built only then).  A time-invariant step after the first
+takes all of that, up to the exact phases, in one compiled call
+(:mod:`realtime.fused`), and the chain only when those phases do not answer.
 The applied command is W0 + U_0 (MODEL_NOTES 4).  When the solver does not
 return an optimal point the controller applies the shifted previous plan and
 says so; a plan that needs slack is returned and flagged.

@@ -152,14 +152,19 @@ class FusedStep:
         info = out[o["info"]]
         phase = int(info[0])
         S = out[:o["B"].start]
-        Ad, Ed, Dd, Cdp, Cdk, _, _, _, tv, _ = [S[cut] for cut in cuts]
-        Ad, Ed = Ad.reshape(n, n), Ed.reshape(n, 8)
+        tv = S[cuts[8]]
         tires = build_frozen(TireLinearization, alpha=tv[0:4], sigma=tv[4:8], F_z=tv[8:12], F_x=tv[12:16],
                              F_y=tv[16:20], c_alpha=tv[20:24], c_sigma=tv[24:28])
+        # every stage repeats one model: read-only views with a zero stage stride, cut from one view of
+        # the stage block and B (one array constructor instead of six)
+        rows = out[:o["B"].stop]
+        rep = np.ndarray((N, rows.size), buffer=rows, strides=(0, 8))
+        rep.setflags(write=False)
+        a_, e_, d_, cp_, ck_ = (cuts[k] for k in range(5))
         problem = build_frozen(
             MPCProblem, states=states, decisions=st["decisions"], constraint_names=st["names"], N=N, dt=settings.dt,
-            A=_repeat(Ad, N), B=_repeat(out[o["B"]].reshape(n, m), N), Ed=_repeat(Ed, N), Dd=_repeat(Dd, N),
-            Cphi=_repeat(Cdp, N), Ckap=_repeat(Cdk, N), x0=x0, x_ref=x_ref, Q=st["Q"], R=st["R"], P=st["P"],
+            A=rep[:, a_].reshape(N, n, n), B=rep[:, o["B"]].reshape(N, n, m), Ed=rep[:, e_].reshape(N, n, 8),
+            Dd=rep[:, d_], Cphi=rep[:, cp_], Ckap=rep[:, ck_], x0=x0, x_ref=x_ref, Q=st["Q"], R=st["R"], P=st["P"],
             u_lb=out[o["lo"]], u_ub=out[o["hi"]], H=st["H"], h_lb=st["h_lb"], h_ub=st["h_ub"], rho=st["rho"],
             G=st["G"], W0=W0, bank=float(bank), kappa=kap, rho_quadratic=st["rho_quadratic"],
             info={"linearization": settings.linearization, "speed": u, "tires": tires, "time_invariant": True,

@@ -557,11 +557,12 @@ static int gi_solve(int n, int m, const gi_rows *C, double *J, double *R, int *a
                     double *x, int max_iter, int *iters, double deadline) {
     int iq = *iq_io, status = 2, it = 0;
     const double *b = C->b, *tol = C->tol;
-    double *d = malloc(sizeof(double) * (3 * (size_t)n + m + 1));
+    double *d = malloc(sizeof(double) * (3 * (size_t)n + 2 * (size_t)m + 1));
     char *on = calloc((size_t)m + 1, 1);
     if (!d || !on) { free(d); free(on); return -1; }
-    double *z = d + n, *r = z + n, *s = r + n + 1;
+    double *z = d + n, *r = z + n, *s = r + n + 1, *itol = s + m;
     double R_norm = 1.0;
+    for (int i = 0; i < m; ++i) itol[i] = 1.0 / tol[i];     /* the selection multiplies: no division per row */
     for (int k = 0; k < iq; ++k) {
         on[act[k]] = 1;
         if (fabs(R[(size_t)k * n + k]) > R_norm) R_norm = fabs(R[(size_t)k * n + k]);
@@ -588,7 +589,7 @@ static int gi_solve(int n, int m, const gi_rows *C, double *J, double *R, int *a
             if (C->slack[i] >= 0) si += x[C->slack[i]];
             si -= b[i];
             s[i] = si;
-            if (-si / tol[i] > worst) { worst = -si / tol[i]; ip = i; }
+            if (si < 0.0 && -si * itol[i] > worst) { worst = -si * itol[i]; ip = i; }
         }
         if (ip < 0) { status = 0; break; }
         const double *nb = C->base[ip];
