@@ -198,13 +198,14 @@ class SolveChain:
         self.last_hard = None
         self._ws = None
 
-    def record_dual(self, st, qp, sol: QPSolution, tried: tuple) -> None:
+    def record_dual(self, st, qp, sol: QPSolution, tried: tuple, top: float | None = None) -> None:
         """What answering by the dual method leaves behind, when it ran outside :meth:`solve`
         (:mod:`realtime.fused`): its attempts, whether plans need slack, the working set to shift.
-        ``st`` is the QP's structure and ``qp`` the QP, or a callable building it when needed."""
+        ``st`` is the QP's structure and ``qp`` the QP, or a callable building it when needed;
+        ``top`` the largest slack when known (else read off ``sol.slack``)."""
         self.last_hard = None
         self.last_dual = tuple(tried)
-        self._note_slack(sol.slack)
+        self._note_slack(sol.slack if top is None else top)
         self._ws = (st, qp, sol.z) if "active-set" not in self.skip else None
 
     def _dual(self, qp: CondensedQP) -> QPSolution | None:
@@ -257,10 +258,11 @@ class SolveChain:
             self._note_slack(sol.slack)
         return sol
 
-    def _note_slack(self, slack: np.ndarray) -> None:
+    def _note_slack(self, slack) -> None:
         """After an exact solve: the full QP goes first while plans need slack, and the rescue
-        stops going first once one needs none."""
-        self._needs_slack = bool(slack.max(initial=0.0) > self.SLACK_USED)
+        stops going first once one needs none (``slack``: the plan's slack, or its largest value)."""
+        top = slack if isinstance(slack, float) else slack.max(initial=0.0)
+        self._needs_slack = bool(top > self.SLACK_USED)
         if not self._needs_slack:
             self._rescue_first = False
 

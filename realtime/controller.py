@@ -153,8 +153,9 @@ class RealtimeMPC:
         fused = self._fused.step(plant_x, W0, x_ref, bank=bank, kappa=kappa, y_ref=y_ref, psi_ref=psi_ref,
                                  actuation=actuation) if self.fused and self._fused.usable() else None
         self._fused.last_answered = fused is not None
+        read = None                             # what the one-call step read off its plan
         if fused is not None:                   # one compiled call (realtime.fused)
-            problem, sol, (t_build, t_condense, _) = fused
+            problem, sol, (t_build, t_condense, _), read = fused
             t3 = time.perf_counter()
             timings = {"build": t_build, "condense": t_condense, "solve": (t3 - t0) - t_build - t_condense}
         else:
@@ -204,7 +205,8 @@ class RealtimeMPC:
             flags.append("fallback")
             u_plan = self._fallback(problem)
         message = ""
-        if not np.isfinite(u_plan).all():       # never hand on a non-finite plan, whatever the status said
+        if not (read is not None and read.finite) and not np.isfinite(u_plan).all():
+            # never hand on a non-finite plan, whatever the status said
             message = f"the {sol.phase or 'solver'} answer was not finite (status {sol.status}); fallback applied"
             sol = dataclasses.replace(sol, status="error")
             flags = [f for f in flags if f != "inaccurate"] + ["fallback"]
@@ -215,14 +217,17 @@ class RealtimeMPC:
         X = sol.x if sol.x is not None and u_plan is sol.u else kernel.rollout(problem, u_plan)
         fallback = "fallback" in flags
         slack = sol.slack if not fallback else problem.violation(X[1:])
-        if slack.size and slack.max() > 0.0:
+        read = read if read is not None and read.finite and not fallback else None
+        if (read.top if read is not None else (slack.max() if slack.size else 0.0)) > 0.0:
             scale = np.maximum(np.maximum(np.abs(problem.h_lb), np.abs(problem.h_ub)), 1e-12)
             if np.max(slack / scale) > SLACK_FLAG:
                 flags.append("slack")
-        increment = problem.G @ problem.increments(u_plan[:1])[0]
         if self.estimator is not None:
             self.estimator.applied(problem, u_plan[0])
-        command = clip_command(self.params, problem.W0 + increment)
+        if read is not None:                    # W0 + G u_0 within the actuators' limits, as below
+            command = read.command
+        else:
+            command = clip_command(self.params, problem.W0 + problem.G @ problem.increments(u_plan[:1])[0])
         increment = command - problem.W0
         # an optimal QP point's objective is the problem's cost (realtime.qp); anything else is costed
         cost = sol.objective if (sol.status == "optimal" and not fallback and math.isfinite(sol.objective)) \
@@ -231,7 +236,8 @@ class RealtimeMPC:
             command=command, increment=increment, plan_u=u_plan, plan_x=X, status=sol.status,
             flags=tuple(flags), iterations=sol.iterations, solve_time=sol.solve_time, step_time=0.0,
             timings=timings, slack=slack,
-            max_slack=dict(zip(problem.constraint_names, slack.max(axis=0, initial=0.0).tolist())),
+            max_slack=dict(zip(problem.constraint_names, (read.max_slack if read is not None
+                                                          else slack.max(axis=0, initial=0.0)).tolist())),
             cost=float(cost), problem=problem, solution=sol if not fallback else None,
             message=message, disturbance=None if self.estimator is None else self.estimator.estimate,
         )

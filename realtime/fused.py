@@ -24,11 +24,12 @@ from __future__ import annotations
 
 import time
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
 from vehicle.derived import MIN_SPEED, check_speed
-from vehicle.models import model_state, model_structure
+from vehicle.models import _state_map, model_structure
 from vehicle.plant import plant_states
 from vehicle.problem import (STATE_LIMITS, MPCProblem, _actuator_limits, _repeat, _state_limits, _static,
                              check_step_inputs, reference_rows)
@@ -43,6 +44,16 @@ _NUMBERS = (int, float, np.floating, np.integer)
 SPEED_LIMIT = STATE_LIMITS["u"]
 #: latstab_step's answers (info[0])
 PHASES = {1: "unconstrained", 2: "unconstrained", 3: "dual"}
+class Read(NamedTuple):
+    """What latstab_step read off its plan for the controller's finish: whether U and X are finite,
+    the largest slack, the largest slack per constraint (c,) and the command W0 + G u_0 within the
+    actuators' limits (8,)."""
+    finite: bool
+    top: float
+    max_slack: np.ndarray
+    command: np.ndarray
+
+
 RAW_STATUS = {1: "unconstrained optimum meets every row (Riccati, not condensed)",
               2: "unconstrained optimum meets every row"}
 
@@ -55,7 +66,8 @@ def _layout(N: int, n: int, m: int, c: int, n_plant: int) -> dict:
     out = {}
     at = stage
     for name, size in (("B", n * m), ("aff", N * n), ("lo", m), ("hi", m), ("U", nu), ("X", (N + 1) * n),
-                       ("z", nu + nc), ("y", nu + 3 * nc), ("info", 16)):
+                       ("z", nu + nc), ("y", nu + 3 * nc), ("info", 16), ("x0", n), ("slack", nc), ("smax", c),
+                       ("inc", 8), ("cmd", 8)):
         out[name] = slice(at, at + size)
         at += size
     qp = {}
@@ -64,7 +76,7 @@ def _layout(N: int, n: int, m: int, c: int, n_plant: int) -> dict:
                        ("e", N * n), ("t", nu), ("const", 1), ("lo", nu + 3 * nc), ("hi", nu + 3 * nc)):
         qp[name] = slice(q, q + size)
         q += size
-    return {"out": out, "out_size": at, "qp": qp, "qp_size": q, "stp_size": n + N * n + N + 9 + m + n_plant + 2}   # after the stage's dp
+    return {"out": out, "out_size": at, "qp": qp, "qp_size": q, "stp_size": N * n + N + 9 + m + n_plant + 2}   # after the stage's dp
 
 
 class FusedStep:
@@ -72,11 +84,26 @@ class FusedStep:
 
     def __init__(self, mpc):
         self.mpc = mpc
+        #: whether the last step was answered here (False: the chain of separate calls took it)
+        self.last_answered = False
+        self._forget()
+
+    def _forget(self) -> None:
+        """Drop what is cached by identity or address (also in a copy: see ``__getstate__``)."""
         self._const = None          # (st, K, io, cst, dual budget) of the last packed constants
         self._ptrs = None           # (struct, io, iopt, cst, table, its address) of the last pointer table
         self._static_ok = None      # ((settings, params, tire, chain), whether they allow the path)
-        #: whether the last step was answered here (False: the chain of separate calls took it)
-        self.last_answered = False
+        # the inputs' buffer and two QP buffers used in turn (a step's QP stays intact through the
+        # next step, whose chain may shift its working set), with their addresses
+        self._bufs = None
+        self._turn = 0
+
+    def __getstate__(self):
+        # a copy or pickle of the controller carries no addresses of the original's arrays
+        state = dict(self.__dict__)
+        for k in ("_const", "_ptrs", "_static_ok", "_bufs"):
+            state[k] = None
+        return state
 
     def usable(self) -> bool:
         """Whether this step may go through the one-call path: the controller's settings, solve
@@ -126,10 +153,9 @@ class FusedStep:
             x_ref = _repeat(x_ref.copy(), N)       # a copy: the caller's array may change after this step
         elif x_ref.shape != (N, n):
             return self._checked(given)
-        io, cst = self._constants(st, N, n, plant_x.size)
+        io, cst = self._constants(st, struct, N, n, plant_x.size)
         m, c = st["G"].shape[1], len(st["names"])
         lay = _layout(N, n, m, c, plant_x.size)
-        x0 = model_state(p, plant_x, struct, y_ref=y_ref, psi_ref=psi_ref)
         kap = np.full(N, float(kap)) if kap.ndim == 0 else kap.copy()
         # the stage kernel's inputs, as realtime.kernel.stage packs them
         iopt, iopt_caps, _, cuts = kernel._stage_options(states, struct.col_v, struct.col_r, struct.col_omega,
@@ -137,14 +163,13 @@ class FusedStep:
         ptrs = self._pointers(struct, io, iopt_caps if st["slip_caps"] else iopt, cst)
         k = index.size
         # the stage kernel's dp (as kernel.stage packs it), then latstab_step's own inputs
-        stp = np.concatenate((plant_x[index], dp0[k:9], W0, (bank, settings.dt), dp0[19:], x0, x_ref.ravel(), kap, W0,
-                              (bank,), W0[st["w_index"]], plant_x, (y_ref, psi_ref)))
-        out = np.empty(lay["out_size"])
-        qpb = np.empty(lay["qp_size"])
+        stp, p_stp, qpb, p_qpb = self._buffers(lay)
+        np.concatenate((plant_x[index], dp0[k:9], W0, (bank, settings.dt), dp0[19:], x_ref.ravel(), kap, W0,
+                        (bank,), W0[st["w_index"]], plant_x, (y_ref, psi_ref)), out=stp)
+        out = np.empty(lay["out_size"])          # new every step: the problem and plan are views of it
         first = mpc._prev is None or (mpc._prev.solution is not None and mpc._prev.solution.phase == "unconstrained")
         t1 = time.perf_counter()
-        rc = kernel._STEP(int(first), int(chain._needs_slack), chain.CERT_MARGIN, ptrs, stp.ctypes.data,
-                          out.ctypes.data, qpb.ctypes.data)
+        rc = kernel._STEP(int(first), int(chain._needs_slack), chain.CERT_MARGIN, ptrs, p_stp, out.ctypes.data, p_qpb)
         t2 = time.perf_counter()
         if rc != 0:
             return self._checked(given) if rc == 14 else None
@@ -160,7 +185,8 @@ class FusedStep:
         rows = out[:o["B"].stop]
         rep = np.ndarray((N, rows.size), buffer=rows, strides=(0, 8))
         rep.setflags(write=False)
-        a_, e_, d_, cp_, ck_ = (cuts[k] for k in range(5))
+        a_, e_, d_, cp_, ck_ = cuts[:5]
+        x0 = out[o["x0"]]
         problem = build_frozen(
             MPCProblem, states=states, decisions=st["decisions"], constraint_names=st["names"], N=N, dt=settings.dt,
             A=rep[:, a_].reshape(N, n, n), B=rep[:, o["B"]].reshape(N, n, m), Ed=rep[:, e_].reshape(N, n, 8),
@@ -178,7 +204,7 @@ class FusedStep:
             soft = codes[2] != -9 or bool(chain._needs_slack)
             tried = ((int(codes[0]), int(codes[1])),) if codes[2] == -9 else \
                 ((int(codes[0]), int(codes[1])), (int(codes[2]), int(codes[3])))
-            slack = np.maximum(z[nu:], 0.0).reshape(N, c)
+            slack = out[o["slack"]].reshape(N, c)
             sol = QPSolution(u=U, slack=slack, status="optimal",
                              raw_status=f"dual active set ({'full QP' if soft else 'slack-free QP'}), KKT checked",
                              iterations=int(info[1]), solve_time=info[14], objective=float(info[2]), z=z, y=y,
@@ -192,14 +218,27 @@ class FusedStep:
                                    qpb[q["g"]], qpb[q["Tv"]].reshape(nu, nu), qpb[q["HSu"]].reshape(nc, nu),
                                    qpb[q["lo"]], qpb[q["hi"]], float(qpb[q["const"]][0]), None, qpb[q["e"]],
                                    qpb[q["t"]], source=(problem, K), hvv_factor=(qpb[q["L"]].reshape(nu, nu), 0))
-            chain.record_dual(structure(N, m, c), condensed, sol, tried)
+            chain.record_dual(structure(N, m, c), condensed, sol, tried, top=float(info[9]))
         else:
-            sol = QPSolution(u=U, slack=np.zeros((N, c)), status="optimal", raw_status=RAW_STATUS[phase],
+            sol = QPSolution(u=U, slack=out[o["slack"]].reshape(N, c), status="optimal", raw_status=RAW_STATUS[phase],
                              iterations=0, solve_time=info[14], objective=float(info[2]), z=z, y=y,
                              phase="unconstrained", x=X)
             chain.record_unconstrained()
         t3 = time.perf_counter()
-        return problem, sol, ((t1 - t0) + info[12], info[13], info[14] + (t3 - t2))
+        read = Read(bool(info[8]), float(info[9]), out[o["smax"]], out[o["cmd"]])
+        return problem, sol, ((t1 - t0) + info[12], info[13], info[14] + (t3 - t2)), read
+
+    def _buffers(self, lay: dict) -> tuple:
+        """(inputs buffer, its address, this step's QP buffer, its address): kept per layout; the two
+        QP buffers take turns."""
+        size = kernel._ST["SIZE"] + lay["stp_size"]
+        b = self._bufs
+        if b is None or b[0] is not lay:
+            stp, q0, q1 = np.empty(size), np.empty(lay["qp_size"]), np.empty(lay["qp_size"])
+            b = self._bufs = (lay, stp, stp.ctypes.data, ((q0, q0.ctypes.data), (q1, q1.ctypes.data)))
+        self._turn ^= 1
+        q, pq = b[3][self._turn]
+        return b[1], b[2], q, pq
 
     def _checked(self, given: dict) -> None:
         """The step's inputs through :func:`vehicle.problem.build_problem`'s checks, which raise on
@@ -224,7 +263,7 @@ class FusedStep:
         self._ptrs = (struct, io, iopt, cst, table, table.ctypes.data)
         return self._ptrs[5]
 
-    def _constants(self, st: dict, N: int, n: int, n_plant: int) -> tuple:
+    def _constants(self, st: dict, struct, N: int, n: int, n_plant: int) -> tuple:
         """(io, cst): latstab_step's integer options and read-only constants, packed once per set of
         static rows (the same dict while the speed is held) and gain."""
         K = self.mpc._K
@@ -234,14 +273,16 @@ class FusedStep:
             return hit[2], hit[3]
         m, c = st["G"].shape[1], len(st["names"])
         tq, tw = st["torque_rows"], st["torque_wheels"]
-        io = np.array([N, n, m, c, tq.size, dual_budget, int(bool(st["slip_caps"])),
-                       int(bool(self.mpc.settings.friction_circle)), n_plant, *tq, *tw], dtype=np.int32)
         p = self.mpc.params
-        _, _, w_lo, w_hi = _actuator_limits(p)
+        sidx, sign, (my, mpsi) = _state_map(plant_states(p), struct.states, struct.kind.startswith("vhs"))
+        io = np.array([N, n, m, c, tq.size, dual_budget, int(bool(st["slip_caps"])),
+                       int(bool(self.mpc.settings.friction_circle)), n_plant, *tq, *tw, *sidx], dtype=np.int32)
+        a_lo, a_hi, w_lo, w_hi = _actuator_limits(p)
         Hss = (2 * np.tile(st["rho_quadratic"], N) if st["rho_quadratic"] is not None else np.zeros(N * c))
         cst = np.concatenate([np.ravel(a) for a in (K, st["Q"], st["P"], st["R"], st["H"], st["h_lb"], st["h_ub"],
                                                     st["rho"], Hss, st["lo_abs"], st["hi_abs"], st["TG"],
-                                                    _state_limits(plant_states(p)), w_lo, w_hi)]).astype(float)
+                                                    _state_limits(plant_states(p)), w_lo, w_hi, sign, my, mpsi,
+                                                    st["G"], a_lo, a_hi)]).astype(float)
         for a in (io, cst):
             a.setflags(write=False)
         self._const = (st, K, io, cst, dual_budget)

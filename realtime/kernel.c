@@ -1102,19 +1102,25 @@ int latstab_lq_unconstrained(int N, int n, int m, int c, int ltv, const double *
  * ptrs: io, the stage's iopt, the model structure's Astruct, BL, T_fixed, E_direct, C_phi, C_kappa,
  *      cst, and LAPACK's dpotrf (or NULL).
  * io:  N, n, m, c, ntq, dual budget, caps (x0 to the stage), friction circle, the plant state's
- *      size np, then the torque decisions' rows (ntq) and wheels (ntq).
+ *      size np, then the torque decisions' rows (ntq) and wheels (ntq), and each model state's index
+ *      in the plant state (n).
  * cst (read-only, packed once): K (m x n), Q, P (n x n), R (m x m), H (c x n), hlb, hub, rho (c),
  *      Hss (N c), lo_abs, hi_abs (m), TG (8 x m), the plant state's limits (np), W0's limits with
- *      their tolerance (8, 8).
- * stp: the stage's dp (ST_SIZE), x0 (n), xref (N x n), kappa (N), W0 (8), bank, W_dec (m), the plant state (np), y_ref, psi_ref.
+ *      their tolerance (8, 8), each model state's sign and y_ref and psi_ref masks (n, n, n), the
+ *      decisions' actuator matrix G (8 x m) and the actuators' limits (8, 8).
+ * stp: the stage's dp (ST_SIZE), xref (N x n), kappa (N), W0 (8), bank, W_dec (m), the plant state
+ *      (np), y_ref, psi_ref.
  * out: the stage's outputs (2 nn + 20 n + 40), B (n x m), aff (N x n), lo, hi (m), U (N x m),
- *      X ((N+1) x n), z (nu + nc), y (nu + 3 nc), info (16).
+ *      X ((N+1) x n), z (nu + nc), y (nu + 3 nc), info (16), x0 (n), the slack (nc, >= 0), its
+ *      largest value per constraint (c), the first increment in actuator order and the command
+ *      W0 + it within the actuators' limits (8, 8).
  * qpb: L (nu x nu), Hvv (nu x nu), g (nu + nc), Tv (nu x nu), HSu (nc x nu), e (N n), t (N m),
  *      constant, lo, hi (nu + 3 nc each): the condensed QP (OSQP's rows), written only when
  *      the Riccati shortcut did not answer.
  * info: phase (1 Riccati, 2 unconstrained, 3 dual), iterations, objective, the dual's attempts
  *      (code, iterations) x 2 (code -9: not tried), stationarity and violation of the KKT check,
- *      seconds of stage + assembly, condensing, solving; [15] whether the condensed QP was built.
+ *      whether U and X are finite [8], the largest slack [9], seconds of stage + assembly, condensing,
+ *      solving [12-14]; [15] whether the condensed QP was built.
  * Returns 0 when a phase answered; 10 the stage failed (not finite), 11 empty decision bounds,
  * 12 Hvv not positive definite, 13 the dual did not answer, 14 an input is not finite or beyond
  * its limit (the caller's checks then say which, as realtime/fused.py does), -1 memory.  The caller then takes
@@ -1130,14 +1136,15 @@ int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs
     const double *dp = stp_all, *stp = stp_all + ST_SIZE;
     int N = io[0], n = io[1], m = io[2], c = io[3], ntq = io[4], budget = io[5], caps = io[6], fric = io[7];
     int np_ = io[8];
-    const int *tq = io + 9, *tw = io + 9 + ntq;
+    const int *tq = io + 9, *tw = io + 9 + ntq, *sidx = io + 9 + 2 * ntq;
     int nu = N * m, nc = N * c;
     size_t nn = (size_t)n * n;
     const double *K = cst, *Q = K + (size_t)m * n, *P = Q + nn, *R = P + nn, *H = R + (size_t)m * m;
     const double *hlb = H + (size_t)c * n, *hub = hlb + c, *rho = hub + c, *Hss = rho + c;
     const double *lo_abs = Hss + nc, *hi_abs = lo_abs + m, *TG = hi_abs + m, *xlim = TG + 8 * m;
-    const double *wlo = xlim + np_, *whi = wlo + 8;
-    const double *x0 = stp, *xref = x0 + n, *kappa = xref + (size_t)N * n, *W0 = kappa + N;
+    const double *wlo = xlim + np_, *whi = wlo + 8, *ssign = whi + 8, *my = ssign + n, *mpsi = my + n;
+    const double *Gm = mpsi + n, *alo = Gm + 8 * m, *ahi = alo + 8;
+    const double *xref = stp, *kappa = xref + (size_t)N * n, *W0 = kappa + N;
     double bank = W0[8];
     const double *Wdec = W0 + 9, *xp = Wdec + m;
     /* the inputs, as vehicle.problem.check_step_inputs checks them (it names the fault) */
@@ -1154,8 +1161,11 @@ int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs
     double *cap = S + 2 * nn + 20 * (size_t)n + 28;
     double *B = S + 2 * nn + 20 * (size_t)n + 40, *aff = B + (size_t)n * m, *lo = aff + (size_t)N * n, *hi = lo + m;
     double *U = hi + m, *X = U + nu, *z = X + (size_t)(N + 1) * n, *y = z + nu + nc, *info = y + nu + 3 * nc;
+    double *x0 = info + 16, *slk = x0 + n, *smax = slk + nc, *inc = smax + c, *cmd = inc + 8;
     for (int i = 0; i < 16; ++i) info[i] = 0.0;
     info[3] = info[5] = -9;
+    /* the model state read off the plant state (vehicle.models.model_state) */
+    for (int i = 0; i < n; ++i) x0[i] = xp[sidx[i]] * ssign[i] - (my[i] * xp[np_] + mpsi[i] * xp[np_ + 1]);
     if (latstab_stage(iopt, dp, caps ? x0 : NULL, Astruct, BL, Tfix, Edir, Cphi_s, Ckap_s, S) != 0) return 10;
     /* B = Ed TG; aff_k = Ed W0 + Dd + Cd_phi bank + kappa_k Cd_kappa */
     ab(n, 8, m, Ed, TG, B);
@@ -1179,7 +1189,7 @@ int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs
     }
     for (int i = 0; i < m; ++i)
         if (lo[i] > hi[i]) return 11;
-    double t1 = now_s();
+    double t1 = now_s(), t2 = t1;
     info[12] = t1 - t0;
     memset(z, 0, sizeof(double) * (nu + nc));
     memset(y, 0, sizeof(double) * (nu + 3 * nc));
@@ -1196,8 +1206,8 @@ int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs
                     for (int j = 0; j < n; ++j) acc += X[(size_t)k * n + j] * K[(size_t)i * n + j];
                     z[k * m + i] = U[k * m + i] + acc;
                 }
-            info[0] = 1; info[2] = obj; info[14] = now_s() - t1;
-            return 0;
+            info[0] = 1; info[2] = obj;
+            goto finish;
         }
     }
     /* the condensed QP */
@@ -1214,7 +1224,7 @@ int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs
                              t, qlo, qhi, qlo + nu + nc, qhi + nu, cons) != 0)
         return -1;
     info[15] = 1;
-    double t2 = now_s();
+    t2 = now_s();
     info[13] = t2 - t1;
     double *v = z;
     if (!needs_slack) {
@@ -1224,8 +1234,8 @@ int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs
         if (rc == 0) {
             latstab_rollout(N, n, m, 0, Ad, B, aff, x0, U, X);
             for (int i = 0; i < nc; ++i) y[nu + 2 * nc + i] = -g[nu + i];
-            info[0] = 2; info[2] = obj; info[14] = now_s() - t2;
-            return 0;
+            info[0] = 2; info[2] = obj;
+            goto finish;
         }
     } else {
         if (potrf) {
@@ -1264,6 +1274,31 @@ int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs
     for (int j = 0; j < nc; ++j) f += z[nu + j] * (0.5 * Hss[j] * z[nu + j] + g[nu + j]);
     info[0] = 3; info[2] = f;
     latstab_rollout(N, n, m, 0, Ad, B, aff, x0, U, X);
+finish:
+    /* what the controller reads off the plan: finiteness, the slack, the first command */
+    {
+        int finite = 1;
+        for (int i = 0; i < nu && finite; ++i) finite = isfinite(U[i]);
+        for (int i = 0; i < (N + 1) * n && finite; ++i) finite = isfinite(X[i]);
+        info[8] = finite;
+        double top = 0.0;
+        for (int j = 0; j < c; ++j) smax[j] = 0.0;
+        for (int k = 0; k < N; ++k)
+            for (int j = 0; j < c; ++j) {
+                double s = z[nu + k * c + j];
+                s = s > 0.0 ? s : 0.0;
+                slk[k * c + j] = s;
+                if (s > smax[j]) smax[j] = s;
+                if (s > top) top = s;
+            }
+        info[9] = top;
+        for (int i = 0; i < 8; ++i) {
+            double acc = 0.0;
+            for (int j = 0; j < m; ++j) acc += Gm[i * m + j] * U[j];
+            inc[i] = acc;
+            cmd[i] = fmin(fmax(W0[i] + acc, alo[i]), ahi[i]);
+        }
+    }
     info[14] = now_s() - t2;
     return 0;
 }

@@ -56,7 +56,9 @@ def test_one_call_steps_equal_the_chained_steps(name):
         assert (r.solution.phase if r.solution else None) == (ref.solution.phase if ref.solution else None), k
         assert _rel(r.plan_u, ref.plan_u) <= 1e-9, k
         assert _rel(r.plan_x, ref.plan_x) <= 1e-9, k
-        assert _rel(r.command, ref.command) <= 1e-9, k
+        assert _rel(r.command, ref.command) <= 1e-9 and _rel(r.increment, ref.increment) <= 1e-9, k
+        assert r.max_slack.keys() == ref.max_slack.keys(), k
+        assert all(abs(r.max_slack[c] - ref.max_slack[c]) <= 1e-9 * max(abs(ref.max_slack[c]), 1e-3) for c in r.max_slack)
         assert abs(r.cost - ref.cost) <= 1e-9 * max(abs(ref.cost), 1.0), k
         assert _rel(r.slack, ref.slack) <= 1e-9 or np.abs(r.slack - ref.slack).max() <= 1e-12, k
         assert sum(r.timings.values()) == pytest.approx(r.step_time, rel=1e-9)
@@ -85,7 +87,9 @@ def test_both_dual_attempts_and_the_slack_first_mode_match():
         assert ra.solution.raw_status == rb.solution.raw_status
         seen.add(ra.solution.raw_status)
         assert a.backend.last_dual == b.backend.last_dual and a.backend._needs_slack == b.backend._needs_slack
-        assert _rel(ra.plan_u, rb.plan_u) <= 1e-9 and "slack" in ra.flags
+        assert _rel(ra.plan_u, rb.plan_u) <= 1e-9 and ra.flags == rb.flags and "slack" in ra.flags
+        assert ra.max_slack == pytest.approx(rb.max_slack, rel=1e-9) and ra.max_slack["yaw_rate"] > 0.05
+        assert _rel(ra.command, rb.command) <= 1e-9
         W = ra.command
     assert any("full QP" in r for r in seen)
     assert a._fused.last_answered
