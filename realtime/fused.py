@@ -136,8 +136,12 @@ class FusedStep:
         plant_x, W0, kap = np.asarray(plant_x, float), np.asarray(W0, float), np.asarray(kappa, float)
         dp0, kind, index = kernel._stage_constants(p, mpc.tire)
         if (plant_x.shape != (len(plant_states(p)),) or W0.shape != (8,) or not (kap.ndim == 0 or kap.shape == (N,))
-                or actuation is not None or not all(isinstance(v, _NUMBERS) for v in (bank, y_ref, psi_ref))):
+                or not all(isinstance(v, _NUMBERS) for v in (bank, y_ref, psi_ref))):
             return self._checked(given)
+        if actuation is not None:     # checked, not used: it matters to the dead time and rate forms only
+            act = np.asarray(actuation, float)
+            if act.shape != (8,) or not np.isfinite(act).all():
+                return self._checked(given)
         u = float(plant_x[index[0]])
         if not MIN_SPEED <= u <= SPEED_LIMIT:
             return self._checked(given)

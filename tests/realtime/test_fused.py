@@ -218,3 +218,22 @@ def test_layout_offsets_tile_the_buffers():
     assert all(a[1] == b[0] for a, b in zip(spans, spans[1:])) and spans[-1][1] == lay["out_size"]
     spans = sorted((s.start, s.stop) for s in lay["qp"].values())
     assert spans[0][0] == 0 and all(a[1] == b[0] for a, b in zip(spans, spans[1:]))
+
+
+def test_a_lagging_servos_actuation_is_checked_and_the_step_still_takes_one_call():
+    """Without dead time or the rate form the actuation (what a lagging servo does) only has to be
+    valid; the step is the chained one."""
+    p = V.load_vehicle("dallara_av21")
+    plant = V.Plant(p, V.make_tire(p))
+    s = paper_settings(p, path_model=True)
+    x = plant.state_vector(u=50.0, y=0.5, psi=0.01, v_y=0.2, r=0.05)
+    a, b = RealtimeMPC(p, s), RealtimeMPC(p, s)
+    b.fused = False
+    W = np.zeros(8)
+    for k in range(4):
+        lagging = 0.5 * W
+        ra, rb = a.step(x, W, np.zeros(6), actuation=lagging), b.step(x, W, np.zeros(6), actuation=lagging)
+        assert _rel(ra.plan_u, rb.plan_u) <= 1e-9 and _rel(ra.command, rb.command) <= 1e-9
+        assert a._fused.last_answered == (k > 0)
+        W = ra.command
+        x = plant.step(x, W, s.dt)
