@@ -101,40 +101,40 @@ def trim(p, tire, speed: float, bank: float = 0.0, kappa: float = 0.0, near: Tri
         return None
 
     def stable_root(z0, first_newton: bool = False):
-        """(root or None, its largest slip angle, the solver's message) from start z0; None when the
-        solver does not converge or the root is on the saturated side of a tire's curve.  With
-        ``first_newton`` (a start next to the root) Newton's iteration is tried before fsolve."""
+        """(root or None, its largest slip angle, the solver's message, its corner forces) from start
+        z0; None when the solver does not converge or the root is on the saturated side of a tire's
+        curve.  With ``first_newton`` (a start next to the root) Newton's iteration is tried before
+        fsolve."""
         z = newton(z0) if first_newton and jac is not None else None
         msg = "Newton's iteration converged"
         if z is None:
             z, info, ok, msg = fsolve(resid, z0, fprime=jac, full_output=True, xtol=1e-12)
             if ok != 1:
-                return None, np.inf, msg
+                return None, np.inf, msg, None
         if max(abs(v) for v in resid(z)) >= 1e-6:
-            return None, np.inf, msg
+            return None, np.inf, msg, None
         f = corner_forces(state(z), inputs(z), p, tire, env, SCALAR)
         alphas = np.array([f[f"alpha_{w}"] for w in WHEELS])
         stiffness = tire.linearize(alphas, np.zeros(4), np.array([f[f"F_z_{w}"] for w in WHEELS])).c_alpha
         if not np.all(stiffness > 0):                        # the stable side of every tire's curve
-            return None, np.inf, msg
-        return z, float(np.abs(alphas).max()), msg
+            return None, np.inf, msg, None
+        return z, float(np.abs(alphas).max()), msg, f
 
-    best, best_slip, msg = None, np.inf, ""
+    best, best_slip, msg, f = None, np.inf, "", None
     if near is not None:
-        best, best_slip, msg = stable_root([near.v_y, near.phi, near.steer], first_newton=True)
+        best, best_slip, msg, f = stable_root([near.v_y, near.phi, near.steer], first_newton=True)
         if best is not None:
             starts = []
     for z0 in starts:
-        z, slip, msg_z = stable_root(z0)
+        z, slip, msg_z, f_z = stable_root(z0)
         if z is None:
             msg = msg_z
         elif slip < best_slip - 1e-12:
-            best, best_slip = z, slip
+            best, best_slip, f = z, slip, f_z
     if best is None:
         raise ValueError(f"no steady state at u = {speed} m/s, bank = {bank} rad, kappa = {kappa} 1/m "
                          f"on the stable side of the tire curves (the tires cannot hold it): {msg}")
-    z = best
-    f = corner_forces(state(z), inputs(z), p, tire, env, SCALAR)
+    z = best                                  # f: its corner forces, from the stability check
     return Trim(speed=speed, bank=bank, kappa=kappa, v_y=float(z[0]), r=r, phi=float(z[1]), steer=float(z[2]),
                 e_psi=float(-np.arctan2(z[0], speed)), alpha={w: float(f[f"alpha_{w}"]) for w in WHEELS})
 
