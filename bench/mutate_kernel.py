@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = ["tests/realtime/test_stage_kernel.py", "tests/realtime/test_condense_qp.py",
          "tests/realtime/test_dual_active_set.py", "tests/realtime/test_controller.py",
-         "tests/realtime/test_riccati_phase.py"]
+         "tests/realtime/test_riccati_phase.py", "tests/realtime/test_fused.py"]
 
 #: (name, the line as it is, the mutant)
 MUTANTS = [
@@ -49,6 +49,22 @@ MUTANTS = [
      "for (int i = 0; i < n; ++i) t[i] = q[i];\n        for (int i = 0; i < m; ++i) {"),
     ("Riccati: a state row's upper bound not checked", "if (h > hub[r] || h < hlb[r]) feasible = 0;",
      "if (h < hlb[r]) feasible = 0;"),
+    ("dual: a row's product shared with the next row's", "if (bi != last) {", "if (last == NULL) {"),
+    ("dual: the slack's coefficient left out of a state row",
+     "if (C->slack[i] >= 0) si += x[C->slack[i]];", "if (0) si += x[C->slack[i]];"),
+    ("dual: a row shortened by one entry", "while (l > 0 && HSu[(size_t)j * nu + l - 1] == 0.0) --l;",
+     "while (l > 0 && HSu[(size_t)j * nu + l - 1] == 0.0) --l;\n        if (l > 0) --l;"),
+    ("one call: the friction circle's lower side", "lo[i] = fmax(lo[i], -cap[8 + w] - q0);",
+     "lo[i] = fmax(lo[i], cap[8 + w] - q0);"),
+    ("one call: the braking cap read as the driving one", "lo[i] = fmax(lo[i], -cap[4 + w] - q0);",
+     "lo[i] = fmax(lo[i], -cap[w] - q0);"),
+    ("one call: the affine term's bank part", "aff[(size_t)k * n + i] = EW[i] + Dd[i] + Cdp[i] * bank + kappa[k] * Cdk[i];",
+     "aff[(size_t)k * n + i] = EW[i] + Dd[i] + kappa[k] * Cdk[i];"),
+    ("one call: the model state's psi_ref", "x0[i] = xp[sidx[i]] * ssign[i] - (my[i] * xp[np_] + mpsi[i] * xp[np_ + 1]);",
+     "x0[i] = xp[sidx[i]] * ssign[i] - (my[i] * xp[np_]);"),
+    ("one call: the bank's input check", "if (!(fabs(bank) < 0.8) ||", "if (!(fabs(bank) < 8.0) ||"),
+    ("one call: the full QP not tried after an infeasible slack-free one",
+     "if (rc == 0 || soft || (rc != 1 && rc != 5)) break;", "if (rc == 0 || soft || (rc != 5)) break;"),
 ]
 
 

@@ -572,17 +572,16 @@ static int gi_solve(int n, int m, const gi_rows *C, double *J, double *R, int *a
         /* step 1: the most violated constraint, relative to its tolerance */
         int ip = -1;
         double worst = 1.0;
-        const double *last = NULL;
-        int last_len = -1;
+        const double *last = NULL;       /* a base's length is its row's: the base decides */
         double last_dot = 0.0;
         for (int i = 0; i < m; ++i) {
             if (on[i]) continue;
             double si = 0.0;
             const double *bi = C->base[i];
             if (bi) {
-                if (bi != last || C->len[i] != last_len) {
-                    last = bi; last_len = C->len[i];
-                    last_dot = dotn(bi, x, last_len);
+                if (bi != last) {
+                    last = bi;
+                    last_dot = dotn(bi, x, C->len[i]);
                 }
                 si = C->sg[i] * last_dot;
             }

@@ -237,3 +237,25 @@ def test_a_lagging_servos_actuation_is_checked_and_the_step_still_takes_one_call
         assert a._fused.last_answered == (k > 0)
         W = ra.command
         x = plant.step(x, W, s.dt)
+
+
+def test_an_infeasible_slack_free_qp_is_answered_by_the_full_one_in_the_same_call():
+    """After a step whose plan needed no slack, a state the slack-free QP cannot hold (yaw rate 0.5
+    rad/s at 50 m/s): the dual method finds it infeasible (code 1) and the full exact-penalty QP
+    answers, both inside the one call; the chain gives the same plan and the same two attempts."""
+    p = V.load_vehicle("dallara_av21")
+    plant = V.Plant(p, V.make_tire(p))
+    s = paper_settings(p, path_model=True, slack_penalty=1e5)
+    benign = plant.state_vector(u=50.0, y=0.5, psi=0.01, v_y=0.2, r=0.05)
+    extreme = plant.state_vector(u=50.0, y=0.5, psi=0.01, v_y=0.2, r=0.5)
+    a, b = RealtimeMPC(p, s), RealtimeMPC(p, s)
+    b.fused = False
+    W = np.zeros(8)
+    for k in range(6):
+        x = benign if k % 2 == 0 else extreme
+        ra, rb = a.step(x, W, np.zeros(6)), b.step(x, W, np.zeros(6))
+        assert _rel(ra.plan_u, rb.plan_u) <= 1e-9 and ra.flags == rb.flags
+        assert a.backend.last_dual == b.backend.last_dual
+        if k % 2:
+            assert a._fused.last_answered and a.backend.last_dual[0][0] == 1 and len(a.backend.last_dual) == 2
+            assert "slack" in ra.flags and "full QP" in ra.solution.raw_status
