@@ -63,7 +63,8 @@ def main() -> None:
     for name in SCENARIOS:
         for fused in (True, False):
             loop(name, fused)
-    print("step() call [ms]: p50 / p99 / max; one call: the path through latstab_step, chain: RealtimeMPC.fused = False")
+    print("step() call [ms]: p50 / p99 / max; one call: the path through latstab_step, "
+          "chain: RealtimeMPC.fused = False")
     for r in range(args.rounds):
         cells = []
         for name in SCENARIOS:

@@ -9,9 +9,10 @@ in one foreign call what the chain of separate calls does in about forty: the fi
 (``latstab_stage``), the horizon's input matrix and affine terms, the decisions' bounds about W0,
 then the exact phases of :class:`realtime.chain.SolveChain` in its order (the unconstrained optimum
 by Riccati or condensed, the dual active set on the slack-free and on the full QP) and the plan's
-states.  Python checks the inputs first (the same checks and messages as
-:func:`vehicle.problem.build_problem`) and wraps the results as the same
-:class:`~vehicle.problem.MPCProblem` and :class:`~realtime.qp.QPSolution`.
+states, slack and first command.  Python checks the inputs' shapes and types, C their values; an
+input either refuses sends the step to the chain, whose checks
+(:func:`vehicle.problem.check_step_inputs`) name the fault.  The results come back as the same :class:`~vehicle.problem.MPCProblem` and
+:class:`~realtime.qp.QPSolution`, views of one buffer.
 
 It answers only when an exact phase does.  Otherwise (OSQP or the rescue is needed, the stage is
 not finite, the bounds are empty, Hvv is not positive definite) it returns None, nothing is
@@ -28,11 +29,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from vehicle.derived import MIN_SPEED, check_speed
+from vehicle.derived import MIN_SPEED
 from vehicle.models import _state_map, model_structure
 from vehicle.plant import plant_states
-from vehicle.problem import (STATE_LIMITS, MPCProblem, _actuator_limits, _repeat, _state_limits, _static,
-                             check_step_inputs, reference_rows)
+from vehicle.problem import STATE_LIMITS, MPCProblem, _actuator_limits, _repeat, _state_limits, _static
 from vehicle.records import build_frozen
 from vehicle.tires import TireLinearization
 
@@ -42,8 +42,8 @@ from .qp import CondensedQP, QPSolution, structure
 _NUMBERS = (int, float, np.floating, np.integer)
 #: the plant speed's limit in the input checks [m/s]
 SPEED_LIMIT = STATE_LIMITS["u"]
-#: latstab_step's answers (info[0])
-PHASES = {1: "unconstrained", 2: "unconstrained", 3: "dual"}
+
+
 class Read(NamedTuple):
     """What latstab_step read off its plan for the controller's finish: whether U and X are finite,
     the largest slack, the largest slack per constraint (c,) and the command W0 + G u_0 within the
@@ -54,6 +54,7 @@ class Read(NamedTuple):
     command: np.ndarray
 
 
+#: the raw status of latstab_step's unconstrained answers (info[0]: 1 Riccati, 2 condensed; 3 is the dual's)
 RAW_STATUS = {1: "unconstrained optimum meets every row (Riccati, not condensed)",
               2: "unconstrained optimum meets every row"}
 
@@ -76,7 +77,8 @@ def _layout(N: int, n: int, m: int, c: int, n_plant: int) -> dict:
                        ("e", N * n), ("t", nu), ("const", 1), ("lo", nu + 3 * nc), ("hi", nu + 3 * nc)):
         qp[name] = slice(q, q + size)
         q += size
-    return {"out": out, "out_size": at, "qp": qp, "qp_size": q, "stp_size": N * n + N + 9 + m + n_plant + 2}   # after the stage's dp
+    # the inputs after the stage's dp: xref, kappa, W0, bank, W_dec, the plant state, y_ref, psi_ref
+    return {"out": out, "out_size": at, "qp": qp, "qp_size": q, "stp_size": N * n + N + 9 + m + n_plant + 2}
 
 
 class FusedStep:
@@ -123,40 +125,39 @@ class FusedStep:
                 and mpc.estimator is None and not ({"unconstrained", "dual"} & chain.skip)
                 and chain.settings["time_limit"] >= 1e9)
 
-    def step(self, plant_x, W0, x_ref, *, bank=0.0, kappa=0.0, y_ref=0.0, psi_ref=0.0, actuation=None):
-        """(problem, solution, (build, condense, solve) seconds) of one step, or None: take the
-        step through the chain of separate calls.  Bad inputs raise as :func:`build_problem` does."""
+    def step(self, plant_x, W0, x_ref, *, bank, kappa, y_ref, psi_ref, actuation):
+        """(problem, solution, (build, condense, solve) seconds, :class:`Read`) of one step, or None:
+        take the step through the chain of separate calls (which also refuses bad inputs, with
+        :func:`vehicle.problem.build_problem`'s messages)."""
         t0 = time.perf_counter()
         mpc = self.mpc
         p, settings, chain = mpc.params, mpc.settings, mpc.backend
         N = settings.N
-        given = dict(plant_x=plant_x, W0=W0, x_ref=x_ref, bank=bank, kappa=kappa, y_ref=y_ref, psi_ref=psi_ref,
-                     actuation=actuation)
-        # shapes and types here, values in C (latstab_step returns 14 and the full checks name the fault)
+        # shapes and types here, values in C (latstab_step returns 14); a refused input goes to the
+        # chain, whose checks name the fault
         plant_x, W0, kap = np.asarray(plant_x, float), np.asarray(W0, float), np.asarray(kappa, float)
         dp0, kind, index = kernel._stage_constants(p, mpc.tire)
         if (plant_x.shape != (len(plant_states(p)),) or W0.shape != (8,) or not (kap.ndim == 0 or kap.shape == (N,))
                 or not all(isinstance(v, _NUMBERS) for v in (bank, y_ref, psi_ref))):
-            return self._checked(given)
+            return None
         if actuation is not None:     # checked, not used: it matters to the dead time and rate forms only
             act = np.asarray(actuation, float)
             if act.shape != (8,) or not np.isfinite(act).all():
-                return self._checked(given)
+                return None
         u = float(plant_x[index[0]])
         if not MIN_SPEED <= u <= SPEED_LIMIT:
-            return self._checked(given)
+            return None
         struct = model_structure(p, u, settings.variant, settings.path_model)
         states = struct.states
         n = len(states)
         st = _static(p, settings, states, u)
-        if st["P"] is None or n > 16 or (st["torque_rows"].size and settings.friction_circle
-                                          and not st["slip_caps"]):
+        if st["P"] is None or (st["torque_rows"].size and settings.friction_circle and not st["slip_caps"]):
             return None
         x_ref = np.asarray(x_ref, float)
         if x_ref.shape == (n,):
             x_ref = _repeat(x_ref.copy(), N)       # a copy: the caller's array may change after this step
         elif x_ref.shape != (N, n):
-            return self._checked(given)
+            return None
         io, cst = self._constants(st, struct, N, n, plant_x.size)
         m, c = st["G"].shape[1], len(st["names"])
         lay = _layout(N, n, m, c, plant_x.size)
@@ -176,7 +177,7 @@ class FusedStep:
         rc = kernel._STEP(int(first), int(chain._needs_slack), chain.CERT_MARGIN, ptrs, p_stp, out.ctypes.data, p_qpb)
         t2 = time.perf_counter()
         if rc != 0:
-            return self._checked(given) if rc == 14 else None
+            return None
         o = lay["out"]
         info = out[o["info"]]
         phase = int(info[0])
@@ -201,7 +202,6 @@ class FusedStep:
                   "start_x": plant_x})
         z, y = out[o["z"]], out[o["y"]]
         U, X = out[o["U"]].reshape(N, m), out[o["X"]].reshape(N + 1, n)
-        nu = N * m
         chain.last_hard = None
         if phase == 3:
             codes = info[3:7].tolist()
@@ -213,20 +213,12 @@ class FusedStep:
                              raw_status=f"dual active set ({'full QP' if soft else 'slack-free QP'}), KKT checked",
                              iterations=int(info[1]), solve_time=info[14], objective=float(info[2]), z=z, y=y,
                              phase="dual", x=X)
-            K = mpc._K
-
-            def condensed(qpb=qpb, q=lay["qp"], nu=nu, nc=N * c, problem=problem, K=K):
-                """The condensed QP the dual method solved, as :class:`CondensedQP` (built only when the
-                next step shifts its working set)."""
-                return CondensedQP(structure(N, m, c), qpb[q["Hvv"]].reshape(nu, nu), cst[_cst_hss(N, n, m, c)],
-                                   qpb[q["g"]], qpb[q["Tv"]].reshape(nu, nu), qpb[q["HSu"]].reshape(nc, nu),
-                                   qpb[q["lo"]], qpb[q["hi"]], float(qpb[q["const"]][0]), None, qpb[q["e"]],
-                                   qpb[q["t"]], source=(problem, K), hvv_factor=(qpb[q["L"]].reshape(nu, nu), 0))
+            condensed = LazyQP(qpb, lay["qp"], cst[_cst_hss(N, n, m, c)], (N, m, c), problem, mpc._K)
             chain.record_dual(structure(N, m, c), condensed, sol, tried, top=float(info[9]))
         else:
-            sol = QPSolution(u=U, slack=out[o["slack"]].reshape(N, c), status="optimal", raw_status=RAW_STATUS[phase],
-                             iterations=0, solve_time=info[14], objective=float(info[2]), z=z, y=y,
-                             phase="unconstrained", x=X)
+            sol = QPSolution(u=U, slack=out[o["slack"]].reshape(N, c), status="optimal",
+                             raw_status=RAW_STATUS[phase], iterations=0, solve_time=info[14],
+                             objective=float(info[2]), z=z, y=y, phase="unconstrained", x=X)
             chain.record_unconstrained()
         t3 = time.perf_counter()
         read = Read(bool(info[8]), float(info[9]), out[o["smax"]], out[o["cmd"]])
@@ -243,18 +235,6 @@ class FusedStep:
         self._turn ^= 1
         q, pq = b[3][self._turn]
         return b[1], b[2], q, pq
-
-    def _checked(self, given: dict) -> None:
-        """The step's inputs through :func:`vehicle.problem.build_problem`'s checks, which raise on
-        what the one-call path refused; None when they pass (the chain of separate calls then runs)."""
-        p, settings = self.mpc.params, self.mpc.settings
-        plant_x, _, _, _ = check_step_inputs(p, settings, given["plant_x"], given["W0"], bank=given["bank"],
-                                             kappa=given["kappa"], y_ref=given["y_ref"], psi_ref=given["psi_ref"],
-                                             actuation=given["actuation"])
-        u = check_speed(plant_x[plant_states(p).index("u")])
-        reference_rows(given["x_ref"], len(model_structure(p, u, settings.variant, settings.path_model).states),
-                       settings.N)
-        return None
 
     def _pointers(self, struct, io: np.ndarray, iopt: np.ndarray, cst: np.ndarray) -> int:
         """The address of latstab_step's pointer table (io, iopt, the structure's arrays, cst, dpotrf),
@@ -291,6 +271,23 @@ class FusedStep:
             a.setflags(write=False)
         self._const = (st, K, io, cst, dual_budget)
         return io, cst
+
+
+class LazyQP:
+    """The condensed QP a one-call step's dual method solved, as :class:`CondensedQP` when called
+    (built only when the next step's chain shifts its working set); a plain object, so a controller
+    holding one still pickles."""
+
+    def __init__(self, qpb, q: dict, Hss, dims: tuple, problem, K):
+        self.qpb, self.q, self.Hss, self.dims, self.problem, self.K = qpb, q, Hss, dims, problem, K
+
+    def __call__(self) -> CondensedQP:
+        (N, m, c), qpb, q = self.dims, self.qpb, self.q
+        nu, nc = N * m, N * c
+        return CondensedQP(structure(N, m, c), qpb[q["Hvv"]].reshape(nu, nu), self.Hss, qpb[q["g"]],
+                           qpb[q["Tv"]].reshape(nu, nu), qpb[q["HSu"]].reshape(nc, nu), qpb[q["lo"]], qpb[q["hi"]],
+                           float(qpb[q["const"]][0]), None, qpb[q["e"]], qpb[q["t"]], source=(self.problem, self.K),
+                           hvv_factor=(qpb[q["L"]].reshape(nu, nu), 0))
 
 
 @lru_cache(maxsize=32)

@@ -18,12 +18,40 @@ from vehicle.problem import build_problem, paper_settings
 from vehicle.scenarios import load_scenario
 
 ARRAYS = ("A", "B", "Ed", "Dd", "Cphi", "Ckap", "x0", "x_ref", "u_lb", "u_ub", "kappa", "W0", "H", "h_lb", "h_ub",
-          "rho", "Q", "R", "P")
+          "rho", "Q", "R", "P", "G")
+
+
+def _same_problem(a, b, where=None) -> None:
+    """Two steps' problems hold the same numbers (to 1e-12) in every field, as read-only stage arrays."""
+    for f in ARRAYS:
+        assert _rel(getattr(a, f), getattr(b, f)) <= 1e-12, (where, f)
+        assert np.asarray(getattr(a, f)).dtype == np.asarray(getattr(b, f)).dtype == float, (where, f)
+    for f in ("A", "B", "Ed", "Dd", "Cphi", "Ckap"):
+        assert not getattr(a, f).flags.writeable and getattr(a, f).shape == getattr(b, f).shape, (where, f)
+    assert (a.states, a.decisions, a.constraint_names, a.N, a.dt, a.bank) == \
+        (b.states, b.decisions, b.constraint_names, b.N, b.dt, b.bank), where
+    assert (a.rho_quadratic is None) == (b.rho_quadratic is None)
+    for f in ("linearization", "speed", "time_invariant"):
+        assert a.info[f] == b.info[f], (where, f)
+    assert np.array_equal(a.info["start_x"], b.info["start_x"]) and a.info["start_x"].dtype == float
+    for f in ("alpha", "sigma", "F_z", "F_x", "F_y", "c_alpha", "c_sigma"):
+        assert _rel(getattr(a.info["tires"], f), getattr(b.info["tires"], f)) <= 1e-12, (where, f)
+        assert getattr(a.info["tires"], f).shape == (4,)
 
 
 def _rel(a, b) -> float:
+    """Largest difference relative to b's largest finite entry; equal infinities agree, a NaN or an
+    infinity on one side only is an infinite difference."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12)) if b.size else 0.0
+    if a.shape != b.shape:
+        return np.inf
+    if not b.size:
+        return 0.0
+    with np.errstate(invalid="ignore"):
+        d = np.where(a == b, 0.0, np.abs(a - b))
+    if np.isnan(d).any():
+        return np.inf
+    return float(d.max() / max(np.abs(b[np.isfinite(b)]).max(initial=0.0), 1e-12))
 
 
 def _twin_steps(name: str):
@@ -58,14 +86,13 @@ def test_one_call_steps_equal_the_chained_steps(name):
         assert _rel(r.plan_x, ref.plan_x) <= 1e-9, k
         assert _rel(r.command, ref.command) <= 1e-9 and _rel(r.increment, ref.increment) <= 1e-9, k
         assert r.max_slack.keys() == ref.max_slack.keys(), k
-        assert all(abs(r.max_slack[c] - ref.max_slack[c]) <= 1e-9 * max(abs(ref.max_slack[c]), 1e-3) for c in r.max_slack)
+        assert all(abs(r.max_slack[c] - ref.max_slack[c]) <= 1e-9 * max(abs(ref.max_slack[c]), 1e-3)
+                   for c in r.max_slack)
         assert abs(r.cost - ref.cost) <= 1e-9 * max(abs(ref.cost), 1.0), k
         assert _rel(r.slack, ref.slack) <= 1e-9 or np.abs(r.slack - ref.slack).max() <= 1e-12, k
         assert sum(r.timings.values()) == pytest.approx(r.step_time, rel=1e-9)
-        for f in ARRAYS:
-            assert _rel(getattr(r.problem, f), getattr(ref.problem, f)) <= 1e-12, (k, f)
-        assert r.problem.info["linearization"] == ref.problem.info["linearization"]
-        assert _rel(r.problem.info["tires"].c_alpha, ref.problem.info["tires"].c_alpha) <= 1e-12
+        assert r.solution.raw_status == ref.solution.raw_status, k
+        _same_problem(r.problem, ref.problem, k)
     phases = {r.solution.phase for r, _, _ in pairs if r.solution is not None}
     assert "unconstrained" in phases
 
@@ -89,6 +116,7 @@ def test_both_dual_attempts_and_the_slack_first_mode_match():
         assert a.backend.last_dual == b.backend.last_dual and a.backend._needs_slack == b.backend._needs_slack
         assert _rel(ra.plan_u, rb.plan_u) <= 1e-9 and ra.flags == rb.flags and "slack" in ra.flags
         assert ra.max_slack == pytest.approx(rb.max_slack, rel=1e-9) and ra.max_slack["yaw_rate"] > 0.05
+        assert ra.cost == pytest.approx(rb.cost, rel=1e-9)
         assert _rel(ra.command, rb.command) <= 1e-9
         W = ra.command
     assert any("full QP" in r for r in seen)
@@ -134,6 +162,12 @@ def test_a_step_the_exact_phases_cannot_answer_goes_through_the_chain():
     (dict(plant_x=lambda x: x[:-1]), "shape"),
     (dict(plant_x=lambda x: np.where(np.arange(x.size) == 3, 0.5, x)), "minimum"),
     (dict(actuation=np.full(8, np.nan)), "actuation"),
+    (dict(actuation=np.zeros(7)), "actuation"),
+    (dict(W0=lambda w: w[:7]), "W0"),
+    (dict(kappa=np.zeros(3)), "kappa"),
+    (dict(bank="0.1"), "bank"),
+    (dict(psi_ref=None), "psi_ref"),
+    (dict(plant_x=lambda x: np.where(np.arange(x.size) == 3, 151.0, x)), "beyond"),
 ])
 def test_refusals_are_the_chained_paths(bad, field):
     """Bad inputs raise the same error, word for word, with and without the one-call path (its
@@ -147,7 +181,7 @@ def test_refusals_are_the_chained_paths(bad, field):
         mpc = RealtimeMPC(p, s)
         mpc.fused = use
         first = mpc.step(x, np.zeros(8), np.zeros(6))
-        args = dict(plant_x=x, W0=first.command, x_ref=np.zeros(6), bank=0.0, kappa=0.0, y_ref=0.0)
+        args = dict(plant_x=x, W0=first.command, x_ref=np.zeros(6), bank=0.0, kappa=0.0, y_ref=0.0, psi_ref=0.0)
         for k, v in bad.items():
             args[k] = v(args[k]) if callable(v) else v
         with pytest.raises(ValueError) as err:
@@ -239,13 +273,14 @@ def test_a_lagging_servos_actuation_is_checked_and_the_step_still_takes_one_call
         x = plant.step(x, W, s.dt)
 
 
-def test_an_infeasible_slack_free_qp_is_answered_by_the_full_one_in_the_same_call():
+@pytest.mark.parametrize("quadratic", [0.01, 0.0])
+def test_an_infeasible_slack_free_qp_is_answered_by_the_full_one_in_the_same_call(quadratic):
     """After a step whose plan needed no slack, a state the slack-free QP cannot hold (yaw rate 0.5
     rad/s at 50 m/s): the dual method finds it infeasible (code 1) and the full exact-penalty QP
     answers, both inside the one call; the chain gives the same plan and the same two attempts."""
     p = V.load_vehicle("dallara_av21")
     plant = V.Plant(p, V.make_tire(p))
-    s = paper_settings(p, path_model=True, slack_penalty=1e5)
+    s = paper_settings(p, path_model=True, slack_penalty=1e5, slack_quadratic=quadratic)
     benign = plant.state_vector(u=50.0, y=0.5, psi=0.01, v_y=0.2, r=0.05)
     extreme = plant.state_vector(u=50.0, y=0.5, psi=0.01, v_y=0.2, r=0.5)
     a, b = RealtimeMPC(p, s), RealtimeMPC(p, s)
@@ -255,7 +290,111 @@ def test_an_infeasible_slack_free_qp_is_answered_by_the_full_one_in_the_same_cal
         x = benign if k % 2 == 0 else extreme
         ra, rb = a.step(x, W, np.zeros(6)), b.step(x, W, np.zeros(6))
         assert _rel(ra.plan_u, rb.plan_u) <= 1e-9 and ra.flags == rb.flags
+        assert ra.cost == pytest.approx(rb.cost, rel=1e-9) and ra.status == rb.status
         assert a.backend.last_dual == b.backend.last_dual
-        if k % 2:
+        if k % 2 and not quadratic:         # without the slack's curvature the dual method declines it
+            assert not a._fused.last_answered and ra.solution.phase not in ("unconstrained", "dual")
+        elif k % 2:
             assert a._fused.last_answered and a.backend.last_dual[0][0] == 1 and len(a.backend.last_dual) == 2
             assert "slack" in ra.flags and "full QP" in ra.solution.raw_status
+
+
+def _dallara(**changes):
+    p = V.load_vehicle("dallara_av21")
+    plant = V.Plant(p, V.make_tire(p))
+    return p, plant, paper_settings(p, path_model=True, **changes)
+
+
+def test_integer_inputs_are_taken_as_floats():
+    """Lists of integers for the state, W0 and the reference: the problem holds floats, as the chain's."""
+    p, plant, s = _dallara()
+    x = plant.state_vector(u=50.0, y=0.5, psi=0.01, v_y=0.2, r=0.05)
+    a, b = RealtimeMPC(p, s), RealtimeMPC(p, s)
+    b.fused = False
+    for m in (a, b):
+        m.step(x, np.zeros(8), np.zeros(6))
+    xi = [int(round(v)) for v in x]
+    xi[plant_index(p, "u")] = 50
+    ra = a.step(xi, [0] * 8, [0] * 6, bank=0, kappa=0, y_ref=0, psi_ref=0)
+    rb = b.step(xi, [0] * 8, [0] * 6, bank=0, kappa=0, y_ref=0, psi_ref=0)
+    assert a._fused.last_answered
+    _same_problem(ra.problem, rb.problem)
+    assert _rel(ra.plan_u, rb.plan_u) <= 1e-9
+
+
+@pytest.mark.parametrize("speed", [1.0, 150.0])
+def test_the_speed_limits_of_the_checks_are_inclusive(speed):
+    """At exactly the models' minimum speed and the state check's limit the step is taken in one call."""
+    p, plant, s = _dallara()
+    x = plant.state_vector(u=speed, y=0.1, v_y=0.0, r=0.0)
+    a, b = RealtimeMPC(p, s), RealtimeMPC(p, s)
+    b.fused = False
+    for m in (a, b):
+        m.step(x, np.zeros(8), np.zeros(6))
+    ra, rb = a.step(x, np.zeros(8), np.zeros(6)), b.step(x, np.zeros(8), np.zeros(6))
+    assert a._fused.last_answered and _rel(ra.plan_u, rb.plan_u) <= 1e-9
+
+
+def test_a_drifting_speed_and_a_reset_give_new_models_and_gains():
+    """The speed changes every step (a new model structure, new rows and bounds, new constants packed)
+    and halfway the controller is reset from another state (a new pre-stabilizing gain): every step
+    equals the chain's."""
+    p, plant, s = _dallara()
+    a, b = RealtimeMPC(p, s), RealtimeMPC(p, s)
+    b.fused = False
+    W = np.zeros(8)
+    answered = 0
+    for k in range(16):
+        if k == 8:
+            a.reset()
+            b.reset()
+        x = plant.state_vector(u=45.0 + 0.7 * k, y=0.3 - 0.02 * k, psi=0.01, v_y=0.1, r=0.02 + 0.004 * k)
+        ra, rb = a.step(x, W, np.zeros(6)), b.step(x, W, np.zeros(6))
+        answered += a._fused.last_answered
+        assert _rel(ra.plan_u, rb.plan_u) <= 1e-9 and _rel(ra.command, rb.command) <= 1e-9, k
+        assert ra.cost == pytest.approx(rb.cost, rel=1e-9), k
+        _same_problem(ra.problem, rb.problem, k)
+        W = ra.command
+    assert answered == 14          # all but the two first steps
+
+
+def test_a_copy_or_pickle_of_the_controller_holds_no_address_of_the_original():
+    """deepcopy and pickle drop the one-call path's packed constants, pointer table and buffers; the
+    copy builds its own and steps as the original does."""
+    import pickle
+    p, plant, s = _dallara()
+    x = plant.state_vector(u=50.0, y=0.5, psi=0.01, v_y=0.2, r=0.05)
+    mpc = RealtimeMPC(p, s)
+    first = mpc.step(x, np.zeros(8), np.zeros(6))
+    mpc.step(x, first.command, np.zeros(6))
+    assert mpc._fused._bufs is not None and mpc._fused._ptrs is not None and mpc._fused._const is not None
+    for twin in (copy.deepcopy(mpc), pickle.loads(pickle.dumps(mpc))):
+        f = twin._fused
+        assert f._bufs is None and f._ptrs is None and f._const is None and f._static_ok is None
+        ra, rb = twin.step(x, first.command, np.zeros(6)), mpc.step(x, first.command, np.zeros(6))
+        assert twin._fused.last_answered and _rel(ra.plan_u, rb.plan_u) <= 1e-12
+        assert f._bufs[2] != mpc._fused._bufs[2] and f._ptrs[5] != mpc._fused._ptrs[5]
+
+
+def test_a_steps_qp_stays_intact_through_the_next_step():
+    """The working set the chain may shift at the next step is read off this step's QP: after the next
+    one-call step (which condenses its own QP), the QP built on demand is still this step's."""
+    from realtime.qp import build_qp
+    sc = load_scenario("ev_torque_vectoring_limit")
+    ctrl = make_controller("realtime", sc)
+    mpc, inner, checked = ctrl.mpc, ctrl.mpc.step, []
+    held = {}
+
+    def step(*a, **k):
+        r = inner(*a, **k)
+        if held and mpc._fused.last_answered and r.solution.phase == "dual":
+            qp, ref = held["lazy"](), build_qp(held["problem"], K=mpc._K)
+            checked.append(max(_rel(getattr(qp, f), getattr(ref, f)) for f in
+                               ("Hvv", "g", "Tv", "HSu", "lower", "upper", "free_u", "Hss")))
+        held.clear()
+        if mpc._fused.last_answered and r.solution.phase == "dual":
+            held.update(lazy=mpc.backend._ws[1], problem=r.problem)
+        return r
+    ctrl.mpc.step = step
+    run_closed_loop(sc, ctrl)
+    assert len(checked) > 100 and max(checked) <= 1e-9
