@@ -438,7 +438,7 @@ int latstab_stage(const int *iopt, const double *dp, const double *x0,
  * Dual active-set QP solver (Goldfarb and Idnani 1983, in the product form of the numerically
  * stable implementations: J = L^{-T} Q, active normals L^{-1} N = Q [R; 0]):
  *
- *     min 1/2 x'Gx + a'x   s.t.   C_i x >= b_i   (i < m; C row major, m x n)
+ *     min 1/2 x'Gx + a'x   s.t.   C_i x >= b_i   (i < m; the rows C_i as gi_rows below)
  *
  * Strictly convex G = L L'.  It starts from the minimizer subject to an initial active set
  * (none, or the caller's, with J, R and multipliers u describing it) and adds the most

@@ -67,6 +67,8 @@ def _twin_steps(name: str):
         twin.fused = False
         ref = RealtimeMPC.step(twin, *a, **k)
         pairs.append((inner(*a, **k), ref, mpc._fused.last_answered))
+        chains = (mpc.backend, twin.backend)
+        assert len({(c.last_hard, c.last_dual, c._needs_slack, c._ws is None) for c in chains}) == 1
         return pairs[-1][0]
     mpc.step = both
     run_closed_loop(sc, ctrl)
@@ -79,7 +81,7 @@ def test_one_call_steps_equal_the_chained_steps(name):
     answered = [f for _, _, f in pairs]
     # every step after the first (which computes the pre-stabilizing gain) takes the one-call path
     assert not answered[0] and all(answered[1:])
-    for k, (r, ref, _) in enumerate(pairs):
+    for k, (r, ref, one_call) in enumerate(pairs):
         assert r.status == ref.status and r.flags == ref.flags, k
         assert (r.solution.phase if r.solution else None) == (ref.solution.phase if ref.solution else None), k
         assert _rel(r.plan_u, ref.plan_u) <= 1e-9, k
@@ -92,6 +94,10 @@ def test_one_call_steps_equal_the_chained_steps(name):
         assert _rel(r.slack, ref.slack) <= 1e-9 or np.abs(r.slack - ref.slack).max() <= 1e-12, k
         assert sum(r.timings.values()) == pytest.approx(r.step_time, rel=1e-9)
         assert r.solution.raw_status == ref.solution.raw_status, k
+        assert r.solution.iterations == ref.solution.iterations and r.iterations == ref.iterations, k
+        assert isinstance(r.solution.solve_time, float) and 0.0 < r.solution.solve_time < r.step_time, k
+        assert _rel(r.solution.z, ref.solution.z) <= 1e-9 and _rel(r.solution.y, ref.solution.y) <= 1e-6, k
+        assert not one_call or (r.solution.x is not None and _rel(r.solution.x, r.plan_x) == 0.0), k
         _same_problem(r.problem, ref.problem, k)
     phases = {r.solution.phase for r, _, _ in pairs if r.solution is not None}
     assert "unconstrained" in phases
@@ -315,11 +321,12 @@ def test_integer_inputs_are_taken_as_floats():
         m.step(x, np.zeros(8), np.zeros(6))
     xi = [int(round(v)) for v in x]
     xi[plant_index(p, "u")] = 50
-    ra = a.step(xi, [0] * 8, [0] * 6, bank=0, kappa=0, y_ref=0, psi_ref=0)
-    rb = b.step(xi, [0] * 8, [0] * 6, bank=0, kappa=0, y_ref=0, psi_ref=0)
-    assert a._fused.last_answered
-    _same_problem(ra.problem, rb.problem)
-    assert _rel(ra.plan_u, rb.plan_u) <= 1e-9
+    for kappa in (0, [0] * s.N):
+        ra = a.step(xi, [0] * 8, [0] * 6, bank=0, kappa=kappa, y_ref=0, psi_ref=0)
+        rb = b.step(xi, [0] * 8, [0] * 6, bank=0, kappa=kappa, y_ref=0, psi_ref=0)
+        assert a._fused.last_answered
+        _same_problem(ra.problem, rb.problem)
+        assert _rel(ra.plan_u, rb.plan_u) <= 1e-9
 
 
 @pytest.mark.parametrize("speed", [1.0, 150.0])
@@ -390,7 +397,11 @@ def test_a_steps_qp_stays_intact_through_the_next_step():
         if held and mpc._fused.last_answered and r.solution.phase == "dual":
             qp, ref = held["lazy"](), build_qp(held["problem"], K=mpc._K)
             checked.append(max(_rel(getattr(qp, f), getattr(ref, f)) for f in
-                               ("Hvv", "g", "Tv", "HSu", "lower", "upper", "free_u", "Hss")))
+                               ("Hvv", "g", "Tv", "HSu", "lower", "upper", "free_u", "free", "Hss")))
+            assert qp.structure is ref.structure and qp.constant == pytest.approx(ref.constant, rel=1e-9)
+            assert qp.source[0] is held["problem"] and qp.source[1] is mpc._K
+            L, info = qp.hvv_factor
+            assert info == 0 and _rel(L @ L.T, ref.Hvv) <= 1e-9 and _rel(qp.condensed.Tv, ref.Tv) <= 1e-9
         held.clear()
         if mpc._fused.last_answered and r.solution.phase == "dual":
             held.update(lazy=mpc.backend._ws[1], problem=r.problem)
