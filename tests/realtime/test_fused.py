@@ -93,6 +93,9 @@ def test_one_call_steps_equal_the_chained_steps(name):
         assert abs(r.cost - ref.cost) <= 1e-9 * max(abs(ref.cost), 1.0), k
         assert _rel(r.slack, ref.slack) <= 1e-9 or np.abs(r.slack - ref.slack).max() <= 1e-12, k
         assert sum(r.timings.values()) == pytest.approx(r.step_time, rel=1e-9)
+        assert min(r.timings.values()) >= 0.0, k
+        if one_call and "Riccati" in r.solution.raw_status:     # nothing condensed
+            assert r.timings["condense"] == 0.0 and r.timings["build"] > 0.0, k
         assert r.solution.raw_status == ref.solution.raw_status, k
         assert r.solution.iterations == ref.solution.iterations and r.iterations == ref.iterations, k
         assert isinstance(r.solution.solve_time, float) and 0.0 < r.solution.solve_time < r.step_time, k
@@ -221,9 +224,17 @@ def test_kernel_off_takes_the_chain(monkeypatch):
     out = mpc.step(x, first.command, np.zeros(6))
     assert not mpc._fused.last_answered and out.status == "optimal"
     monkeypatch.setattr(kernel, "enabled", True)
-    mpc.backend.skip = frozenset({"dual"})
+    for skip in ({"dual"}, {"unconstrained"}):        # phases the one call would run
+        mpc.backend.skip = frozenset(skip)
+        mpc.step(x, out.command, np.zeros(6))
+        assert not mpc._fused.last_answered
+    mpc.backend.skip = frozenset({"rescue"})          # one it never runs
     mpc.step(x, out.command, np.zeros(6))
-    assert not mpc._fused.last_answered
+    assert mpc._fused.last_answered
+    timed = RealtimeMPC(p, s, time_limit=0.05)        # a budget per step: the chain keeps it
+    first = timed.step(x, np.zeros(8), np.zeros(6))
+    timed.step(x, first.command, np.zeros(6))
+    assert not timed._fused.last_answered
 
 
 def test_the_problem_handed_back_is_build_problems():
