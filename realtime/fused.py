@@ -202,7 +202,6 @@ class FusedStep:
                   "start_x": plant_x})
         z, y = out[o["z"]], out[o["y"]]
         U, X = out[o["U"]].reshape(N, m), out[o["X"]].reshape(N + 1, n)
-        chain.last_hard = None
         if phase == 3:
             codes = info[3:7].tolist()
             soft = codes[2] != -9 or bool(chain._needs_slack)
