@@ -155,7 +155,7 @@ class RealtimeMPC:
         self._fused.last_answered = fused is not None
         read = None                             # what the one-call step read off its plan
         if fused is not None:                   # one compiled call (realtime.fused)
-            problem, sol, (t_build, t_condense, _), read = fused
+            problem, sol, (t_build, t_condense), read = fused
             t3 = time.perf_counter()
             timings = {"build": t_build, "condense": t_condense, "solve": (t3 - t0) - t_build - t_condense}
         else:

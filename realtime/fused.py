@@ -126,7 +126,7 @@ class FusedStep:
                 and chain.settings["time_limit"] >= 1e9)
 
     def step(self, plant_x, W0, x_ref, *, bank, kappa, y_ref, psi_ref, actuation):
-        """(problem, solution, (build, condense, solve) seconds, :class:`Read`) of one step, or None:
+        """(problem, solution, (build, condense) seconds, :class:`Read`) of one step, or None:
         take the step through the chain of separate calls (which also refuses bad inputs, with
         :func:`vehicle.problem.build_problem`'s messages)."""
         t0 = time.perf_counter()
@@ -175,7 +175,6 @@ class FusedStep:
         first = mpc._prev is None or (mpc._prev.solution is not None and mpc._prev.solution.phase == "unconstrained")
         t1 = time.perf_counter()
         rc = kernel._STEP(int(first), int(chain._needs_slack), chain.CERT_MARGIN, ptrs, p_stp, out.ctypes.data, p_qpb)
-        t2 = time.perf_counter()
         if rc != 0:
             return None
         o = lay["out"]
@@ -219,9 +218,8 @@ class FusedStep:
                              raw_status=RAW_STATUS[phase], iterations=0, solve_time=info[14],
                              objective=float(info[2]), z=z, y=y, phase="unconstrained", x=X)
             chain.record_unconstrained()
-        t3 = time.perf_counter()
         read = Read(bool(info[8]), float(info[9]), out[o["smax"]], out[o["cmd"]])
-        return problem, sol, ((t1 - t0) + info[12], info[13], info[14] + (t3 - t2)), read
+        return problem, sol, ((t1 - t0) + info[12], info[13]), read
 
     def _buffers(self, lay: dict) -> tuple:
         """(inputs buffer, its address, this step's QP buffer, its address): kept per layout; the two
