@@ -371,6 +371,7 @@ def test_a_drifting_speed_and_a_reset_give_new_models_and_gains():
         answered += a._fused.last_answered
         assert _rel(ra.plan_u, rb.plan_u) <= 1e-9 and _rel(ra.command, rb.command) <= 1e-9, k
         assert ra.cost == pytest.approx(rb.cost, rel=1e-9), k
+        assert _rel(ra.solution.z, rb.solution.z) <= 1e-9, k       # v = u + K x: the gain in use
         _same_problem(ra.problem, rb.problem, k)
         W = ra.command
     assert answered == 14          # all but the two first steps
