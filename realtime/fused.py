@@ -9,9 +9,10 @@ in one foreign call what the chain of separate calls does in about forty: the fi
 (``latstab_stage``), the horizon's input matrix and affine terms, the decisions' bounds about W0,
 then the exact phases of :class:`realtime.chain.SolveChain` in its order (the unconstrained optimum
 by Riccati or condensed, the dual active set on the slack-free and on the full QP) and the plan's
-states, slack and first command.  Python checks the inputs' shapes and types, C their values; an
-input either refuses sends the step to the chain, whose checks
-(:func:`vehicle.problem.check_step_inputs`) name the fault.  The results come back as the same :class:`~vehicle.problem.MPCProblem` and
+states, slack and first command.  Python checks the inputs' shapes and types and the reference
+(:func:`vehicle.problem.reference_rows`), C the measured values; an input either refuses sends the
+step to the chain, whose checks (:func:`vehicle.problem.check_step_inputs`) name the fault.  The
+results come back as the same :class:`~vehicle.problem.MPCProblem` and
 :class:`~realtime.qp.QPSolution`, views of one buffer.
 
 It answers only when an exact phase does.  Otherwise (OSQP or the rescue is needed, the stage is
@@ -32,14 +33,14 @@ import numpy as np
 from vehicle.derived import MIN_SPEED
 from vehicle.models import _state_map, model_structure
 from vehicle.plant import plant_states
-from vehicle.problem import STATE_LIMITS, MPCProblem, _actuator_limits, _repeat, _state_limits, _static
+from vehicle.problem import (NUMBERS, STATE_LIMITS, MPCProblem, _actuator_limits, _state_limits, _static,
+                             reference_rows)
 from vehicle.records import build_frozen
 from vehicle.tires import TireLinearization
 
 from . import kernel
 from .qp import CondensedQP, QPSolution, structure
 
-_NUMBERS = (int, float, np.floating, np.integer)
 #: the plant speed's limit in the input checks [m/s]
 SPEED_LIMIT = STATE_LIMITS["u"]
 
@@ -133,12 +134,12 @@ class FusedStep:
         mpc = self.mpc
         p, settings, chain = mpc.params, mpc.settings, mpc.backend
         N = settings.N
-        # shapes and types here, values in C (latstab_step returns 14); a refused input goes to the
-        # chain, whose checks name the fault
+        # shapes, types and the reference here, measured values in C (latstab_step returns 14); a
+        # refused input goes to the chain, whose checks name the fault
         plant_x, W0, kap = np.asarray(plant_x, float), np.asarray(W0, float), np.asarray(kappa, float)
         dp0, kind, index = kernel._stage_constants(p, mpc.tire)
         if (plant_x.shape != (len(plant_states(p)),) or W0.shape != (8,) or not (kap.ndim == 0 or kap.shape == (N,))
-                or not all(isinstance(v, _NUMBERS) for v in (bank, y_ref, psi_ref))):
+                or not all(isinstance(v, NUMBERS) for v in (bank, y_ref, psi_ref))):
             return None
         if actuation is not None:     # checked, not used: it matters to the dead time and rate forms only
             act = np.asarray(actuation, float)
@@ -153,10 +154,9 @@ class FusedStep:
         st = _static(p, settings, states, u)
         if st["P"] is None or (st["torque_rows"].size and settings.friction_circle and not st["slip_caps"]):
             return None
-        x_ref = np.asarray(x_ref, float)
-        if x_ref.shape == (n,):
-            x_ref = _repeat(x_ref.copy(), N)       # a copy: the caller's array may change after this step
-        elif x_ref.shape != (N, n):
+        try:
+            x_ref = reference_rows(x_ref, n, N)
+        except ValueError:
             return None
         io, cst = self._constants(st, struct, N, n, plant_x.size)
         m, c = st["G"].shape[1], len(st["names"])

@@ -896,22 +896,25 @@ static void chol_solve(int n, const double *L, double *B, int ncols) {
 
 typedef void (*potrf_fn)(char *uplo, int *n, double *a, int *lda, int *info);
 
+/* L (row major, lower, zeros above) = chol(Hvv) by LAPACK's blocked Cholesky when the caller passes
+ * it (scipy's: column-major 'U' of the row-major copy leaves L in the row-major lower triangle),
+ * else by chol_factor; -1 when Hvv is not positive definite */
+static int hvv_factor(int nu, const double *Hvv, double *L, void *potrf) {
+    if (!potrf) return chol_factor(nu, Hvv, L);
+    char uplo = 'U';
+    int n_ = nu, info = 0;
+    memcpy(L, Hvv, sizeof(double) * (size_t)nu * nu);
+    ((potrf_fn)potrf)(&uplo, &n_, L, &n_, &info);
+    if (info != 0) return -1;
+    for (int i = 0; i < nu; ++i)
+        for (int j = i + 1; j < nu; ++j) L[(size_t)i * nu + j] = 0.0;
+    return 0;
+}
+
 int latstab_unconstrained(int nu, int nc, const double *Hvv, const double *g, const double *Tv,
                           const double *HSu, const double *lo, const double *hi, const double *free_u,
                           double constant, double *L, double *v, double *u, double *obj, void *potrf) {
-    if (potrf) {
-        /* LAPACK's blocked Cholesky (the caller passes scipy's): column-major 'U' of the row-major
-         * copy leaves L in the row-major lower triangle */
-        char uplo = 'U';
-        int n_ = nu, info = 0;
-        memcpy(L, Hvv, sizeof(double) * (size_t)nu * nu);
-        ((potrf_fn)potrf)(&uplo, &n_, L, &n_, &info);
-        if (info != 0) return -1;
-        for (int i = 0; i < nu; ++i)
-            for (int j = i + 1; j < nu; ++j) L[(size_t)i * nu + j] = 0.0;
-    } else if (chol_factor(nu, Hvv, L) != 0) {
-        return -1;
-    }
+    if (hvv_factor(nu, Hvv, L, potrf) != 0) return -1;
     for (int i = 0; i < nu; ++i) v[i] = -g[i];
     chol_solve(nu, L, v, 1);                    /* v = -Hvv^{-1} g */
     double f = constant;
@@ -1121,8 +1124,8 @@ int latstab_lq_unconstrained(int N, int n, int m, int c, int ltv, const double *
  *      whether U and X are finite [8], the largest slack [9], seconds of stage + assembly, condensing,
  *      solving [12-14]; [15] whether the condensed QP was built.
  * Returns 0 when a phase answered; 10 the stage failed (not finite), 11 empty decision bounds,
- * 12 Hvv not positive definite, 13 the dual did not answer, 14 an input is not finite or beyond
- * its limit (the caller's checks then say which, as realtime/fused.py does), -1 memory.  The caller then takes
+ * 12 Hvv not positive definite, 13 the dual did not answer, 14 a measured input is not finite or
+ * beyond its limit (the reference's shape and finiteness are the caller's) (the caller's checks then say which, as realtime/fused.py does), -1 memory.  The caller then takes
  * the step through the chain of separate calls, which reports each case as it does.
  * ------------------------------------------------------------------------------------------ */
 int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs, const double *stp_all,
@@ -1154,8 +1157,6 @@ int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs
     if (!(fabs(bank) < 0.8) || !(fabs(xp[np_]) < 1e7) || !(fabs(xp[np_ + 1]) < 1e4)) return 14;
     for (int k = 0; k < N; ++k)
         if (!(fabs(kappa[k]) <= 1.0)) return 14;
-    for (int i = 0; i < N * n; ++i)
-        if (!isfinite(xref[i])) return 14;
     double *S = out, *Ad = S, *Ed = Ad + nn, *Dd = Ed + 8 * n, *Cdp = Dd + n, *Cdk = Cdp + n;
     double *cap = S + 2 * nn + 20 * (size_t)n + 28;
     double *B = S + 2 * nn + 20 * (size_t)n + 40, *aff = B + (size_t)n * m, *lo = aff + (size_t)N * n, *hi = lo + m;
@@ -1236,18 +1237,8 @@ int latstab_step(int lq_first, int needs_slack, double margin, void *const *ptrs
             info[0] = 2; info[2] = obj;
             goto finish;
         }
-    } else {
-        if (potrf) {
-            char uplo = 'U';
-            int n_ = nu, inf_ = 0;
-            memcpy(L, Hvv, sizeof(double) * (size_t)nu * nu);
-            ((potrf_fn)potrf)(&uplo, &n_, L, &n_, &inf_);
-            if (inf_ != 0) return 12;
-            for (int i = 0; i < nu; ++i)
-                for (int j = i + 1; j < nu; ++j) L[(size_t)i * nu + j] = 0.0;
-        } else if (chol_factor(nu, Hvv, L) != 0) {
-            return 12;
-        }
+    } else if (hvv_factor(nu, Hvv, L, potrf) != 0) {
+        return 12;
     }
     double dinfo[4];
     int rc = 13, tries = 0, soft = needs_slack ? 1 : 0;

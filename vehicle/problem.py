@@ -476,6 +476,10 @@ def numpy_stage(p: VehicleParams, settings: MPCSettings, plant_x, W0, tire, bank
                    friction_circle_torque(p, Fz, Fy))
 
 
+#: what a scalar input (bank, reference offset and heading) may be
+NUMBERS = (int, float, np.floating, np.integer)
+
+
 def check_step_inputs(p: VehicleParams, settings: MPCSettings, plant_x, W0, *, bank: float = 0.0, kappa=0.0,
                       y_ref: float = 0.0, psi_ref: float = 0.0, actuation=None) -> tuple:
     """(plant_x, W0, kappa, actuation) as float arrays, or ValueError naming what is wrong: the checks
@@ -495,7 +499,7 @@ def check_step_inputs(p: VehicleParams, settings: MPCSettings, plant_x, W0, *, b
     _check_state(names, plant_x)
     _check_actuation(p, W0)
     for what, v, limit in (("bank", bank, 0.8), ("y_ref", y_ref, 1e7), ("psi_ref", psi_ref, 1e4)):
-        if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v)):
+        if not (isinstance(v, NUMBERS) and math.isfinite(v)):
             raise ValueError(f"{what} must be a finite number, got {v!r}")
         if abs(v) >= limit:
             raise ValueError(f"{what} must be within +-{limit:g}, got {v!r}")
