@@ -235,6 +235,22 @@ def build_parser() -> argparse.ArgumentParser:
     cr.add_argument("--out", default=None, help="file to write (default: print it)")
     cr.set_defaults(handler="comparison.commonroad_cmd")
 
+    pc = sub.add_parser(
+        "plant-check", help="hold a plant to the plant interface's conventions (run it on your adapter first)",
+        description="Drive a plant open loop through manoeuvres of the check's own (straight running, steady "
+                    "left and right turns, a steer step, a sine steer, torque steps where it has wheel speeds) "
+                    "and check its outputs against each other and the vehicle file: kinematic identities, slip "
+                    "angles, signs, units, loads, the steady yaw gain, reproducibility.  One line per check with "
+                    "its measured value and tolerance; exit 1 naming every failed check.")
+    pc.add_argument("plant", type=_plant, metavar="PLANT",
+                    help=f"{', '.join(PLANTS)} or a user's module:attr, attr(scenario, vehicle) returning a plant")
+    pc.add_argument("--vehicle", default=None,
+                    help="the latstab vehicle file the plant is (shipped name or path; default commonroad_bmw_320i "
+                         "for CommonRoad plants, else dallara_av21)")
+    pc.add_argument("--speed", type=V.bounded(1.0, 100.0), default=None,
+                    help="speed of the manoeuvres [m/s] (default 20, or 70 %% of an oversteering car's critical speed)")
+    pc.set_defaults(handler="comparison.plant_check_cmd")
+
     sc = sub.add_parser("scenarios", help="list the shipped scenarios",
                         description="List the scenarios in data/scenarios with their vehicle and settings.")
     sc.set_defaults(handler="comparison.scenario_list")

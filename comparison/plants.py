@@ -11,7 +11,9 @@ from __future__ import annotations
 import math
 
 import vehicle as V
-from vehicle.plant_interface import check_plant
+from vehicle.actuators import ActuatedPlant, Actuators
+from vehicle.models import ACTUATOR_CONFIGS
+from vehicle.plant_interface import check_actuated, check_plant
 from vehicle.scenarios import parse_plant
 
 from .plugins import load_object
@@ -26,12 +28,23 @@ def plant_spec(scenario, plant=None) -> dict:
 
 def make_plant(scenario, plant=None, plant_params=None):
     """A plant object for a scenario (see the module card) behind the scenario's actuators
-    (:class:`vehicle.actuators.ActuatedPlant` unless they are ideal); ``plant_params``: the plant's vehicle."""
+    (:class:`vehicle.actuators.ActuatedPlant` unless they are ideal); ``plant_params``: the plant's vehicle.
+
+    A plant given as an object gets the scenario's actuators too, unless it brings its own
+    (``reports_actuation``): then non-ideal ``[actuators]`` are refused rather than put in front a
+    second time or dropped.  A plant that cannot apply what the scenario's controller commands
+    (``actuated``; wheel torques on a single-acceleration plant) is refused with the reason."""
+    act = scenario.actuators
     if plant is not None and not isinstance(plant, (str, dict)):
         check_plant(plant)
-        return plant
-    from vehicle.actuators import ActuatedPlant, Actuators
-    act = scenario.actuators
+        _check_commands(plant, scenario)
+        if act.ideal:
+            return plant
+        if getattr(plant, "reports_actuation", False):
+            raise ValueError(f"plant {getattr(plant, 'name', type(plant).__name__)!r} brings its own actuators "
+                             "(it reports actuation); the scenario's non-ideal [actuators] would be a second set: "
+                             "give the plant by name, or use a scenario with ideal actuators")
+        return ActuatedPlant(plant, act, scenario.dt)
     spec = plant_spec(scenario, plant)
     if spec["kind"].startswith("commonroad-") and not act.ideal:
         # CommonRoad steers through its own servo and rate limit: they take the scenario's values, and
@@ -41,7 +54,15 @@ def make_plant(scenario, plant=None, plant_params=None):
             spec.setdefault("steering_rate_max", act.steer_rate_max)
         act = Actuators(steer_dead_time=act.steer_dead_time)
     inner = _make_inner(scenario, spec, plant_params)
+    _check_commands(inner, scenario)
     return inner if act.ideal else ActuatedPlant(inner, act, scenario.dt)
+
+
+def _check_commands(plant, scenario) -> None:
+    """Refuse a plant that cannot apply what the scenario's controller changes (its actuator
+    configuration, ``[controller] actuators``)."""
+    s = scenario.settings
+    check_actuated(plant, ACTUATOR_CONFIGS[s.actuators], f"the scenario's controller (actuators = {s.actuators!r})")
 
 
 def _make_inner(scenario, spec, plant_params):
@@ -57,8 +78,11 @@ def _make_inner(scenario, spec, plant_params):
         raise ValueError(f"plant {kind!r}: run.mu_scale and run.plant_tire apply to the latstab plant only")
     if kind.startswith("commonroad-"):
         from vehicle.commonroad_plant import CommonRoadPlant
-        if scenario.bank:
-            raise ValueError(f"plant {kind!r} has no road bank; the scenario's bank is {scenario.bank} rad")
+        track = scenario.reference.get("track")
+        bank = scenario.bank or (max((track.bank_turn, track.bank_front, track.bank_back), key=abs)
+                                 if scenario.reference.get("kind") == "oval" else 0.0)
+        if bank:
+            raise ValueError(f"plant {kind!r} has no road bank; the scenario's road has a bank of {bank} rad")
         opts = {k: v for k, v in spec.items() if k != "kind"}
         return CommonRoadPlant(kind, speed=scenario.speed, **opts)
     factory = load_object(kind, "plant")

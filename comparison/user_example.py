@@ -3,11 +3,15 @@
 Model card
 ----------
 ``BicyclePlant``: a planar single-track car with linear tires (no roll, no load
-transfer, speed held), integrated by RK4.  It implements the plant interface of
+transfer, speed held), integrated by RK4.  Each axle's cornering stiffness is twice the
+vehicle's per-tire value on that axle (``C_alpha_f``, ``C_alpha_r`` where the file gives
+them, else ``C_alpha``).  It implements the plant interface of
 :mod:`vehicle.plant_interface`: ``reset``, ``step``, ``measure``, ``report``.  It has
 no roll, so it reports RI as missing (NaN), and it splits each axle's slip and force
-equally over its two wheels.  States (its own order): x, y, psi [m, m, rad],
-v_y [m/s], r [rad/s].
+equally over its two wheels.  It applies the front steer only (``actuated``).  States
+(its own order): x, y, psi [m, m, rad], v_y [m/s], r [rad/s].  It passes
+``latstab plant-check comparison.user_example:BicyclePlant --vehicle dallara_av21``: run the
+check on an adapter of your own before trusting a closed loop on it.
 
 ``LQRController``: an unconstrained LQR on latstab's own MPC problem.  Each step it
 builds the problem the realtime MPC would solve (:func:`vehicle.problem.build_problem`),
@@ -54,10 +58,14 @@ class BicyclePlant:
     """
 
     STATES = ("x", "y", "psi", "v_y", "r")
+    #: it steers the front axle; it has no wheel torques
+    actuated = ("steer_fl", "steer_fr")
 
     def __init__(self, scenario, vehicle, stiffness_scale: float = 1.0):
         self.p, self.u = vehicle, float(scenario.speed)
-        self.C = 2 * vehicle.C_alpha * float(stiffness_scale)      # per axle [N/rad]
+        c = vehicle.cornering_stiffness             # per tire: one value, or (fl, fr, rl, rr)
+        front, rear = (c, c) if isinstance(c, float) else (c[0], c[2])
+        self.C_f, self.C_r = 2 * front * float(stiffness_scale), 2 * rear * float(stiffness_scale)   # per axle [N/rad]
         self.name = "user example: linear bicycle"
 
     def reset(self, start, env=None):
@@ -69,7 +77,7 @@ class BicyclePlant:
 
     def _rhs(self, s, delta):
         a_f, a_r = self._slips(s, delta)
-        F_f, F_r = self.C * a_f, self.C * a_r
+        F_f, F_r = self.C_f * a_f, self.C_r * a_r
         psi, v_y, r = s[2], s[3], s[4]
         return np.array([self.u * math.cos(psi) - v_y * math.sin(psi), self.u * math.sin(psi) + v_y * math.cos(psi),
                          r, (F_f * math.cos(delta) + F_r) / self.p.m - self.u * r,
@@ -102,7 +110,7 @@ class BicyclePlant:
             front = w[0] == "f"
             a = a_f if front else a_r
             load = self.p.m * g * (self.p.l_r if front else self.p.l_f) / self.p.wheelbase / 2
-            out.update({f"alpha_{w}": a, f"F_z_{w}": load, f"F_y_{w}": self.C / 2 * a})
+            out.update({f"alpha_{w}": a, f"F_z_{w}": load, f"F_y_{w}": (self.C_f if front else self.C_r) / 2 * a})
         return out
 
 

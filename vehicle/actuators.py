@@ -165,10 +165,19 @@ class ActuatedPlant:
                 W = W_end
         return np.concatenate([x, W, queue.ravel()])
 
+    #: ``measure`` returns ``actuation``
+    reports_actuation = True
+
+    @property
+    def actuated(self) -> tuple:
+        """What the inner plant applies."""
+        return tuple(getattr(self.inner, "actuated", ACTUATORS))
+
     def measure(self, state):
         x, W, _ = self._split(state)
         out = dict(self.inner.measure(x))
-        out["actuation"] = W.copy()
+        # an inner plant with its own servo (CommonRoad's) knows where the wheels are; else they hold W
+        out["actuation"] = np.asarray(out["actuation"], float).copy() if "actuation" in out else W.copy()
         return out
 
     def report(self, state, command, env=None):

@@ -41,9 +41,14 @@ driving each model through a steady left turn (tested in tests/vehicle):
   ``phi_dot`` = -x8;
 * slip angles: CommonRoad's alpha = atan(v_wy/v_wx) - delta, the negative of latstab's;
   its lateral forces are positive left, as latstab's;
-* lateral velocity: MB's ``v_y`` (x11) is the sprung mass's, which rolls.  The interface
-  asks for the axles' point under the CoG: (b v_y,front + a v_y,rear)/(a + b) from the
-  unsprung masses' lateral velocities (x16, x21); in steady cornering the two agree;
+* lateral velocity: MB's ``v_y`` (x11) is the velocity of the point its position and its
+  tires' slip angles use: ``vehicle_dynamics_mb`` has y_dot = u sin(psi) + x11 cos(psi) and
+  slip angles atan((x11 + a r - ...)/...), so x11 is the interface's ``v_y``.  The unsprung
+  masses' lateral velocities (x16, x21) only enter the compliant joints' deflection rates;
+  their blend lags x11 by about one 50 ms sample in a lane change (``latstab plant-check``
+  measures the kinematic identity on each plant);
+* actuation: ``measure`` reports the servo's road-wheel angle (x3) as ``actuation`` (8 values,
+  ACTUATORS order: both front steers, the rest 0), what a rate-aware or servo-aware MPC reads;
 * the single-track models have no roll: ``phi = phi_dot = 0`` and RI is missing (NaN);
   their per-wheel slip angles are the axle's, loads and lateral forces half the axle's.
 
@@ -139,6 +144,11 @@ class CommonRoadPlant:
         self.max_step = MAX_STEP[self.model]
         self.name = f"{kind} ({vehicle})"
 
+    #: what the plant applies of latstab's command (the mean front steer; no wheel torques, no rear steer)
+    actuated = ("steer_fl", "steer_fr")
+    #: ``measure`` returns the servo's angle as ``actuation``: the plant has its own steering servo
+    reports_actuation = True
+
     # --- the interface -------------------------------------------------------------
     def reset(self, start, env=None) -> np.ndarray:
         """CommonRoad's initial state at the start's speed, steer, yaw rate and side-slip, settled (MB)."""
@@ -182,9 +192,8 @@ class CommonRoadPlant:
         """The interface's measured motion (ISO; module card: the mapping)."""
         x = np.asarray(x, float)
         if self.model == "mb":
-            a, b = self.p.a, self.p.b
             out = {"x": x[0], "y": x[1], "psi": x[4], "u": x[3], "r": x[5],
-                   "v_y": (b * x[15] + a * x[20]) / (a + b), "phi": -x[6], "phi_dot": -x[7],
+                   "v_y": x[10], "phi": -x[6], "phi_dot": -x[7],
                    "omega_fl": x[24], "omega_fr": x[23], "omega_rl": x[26], "omega_rr": x[25]}
         else:
             v, beta = x[3], x[6]
@@ -194,7 +203,11 @@ class CommonRoadPlant:
                 out.update(omega_fl=x[7], omega_fr=x[7], omega_rl=x[8], omega_rr=x[8])
             else:
                 out.update({f"omega_{w}": out["u"] / self.p.R_w for w in WHEELS})
-        return {k: float(v) for k, v in out.items()}
+        out = {k: float(v) for k, v in out.items()}
+        actuation = np.zeros(8)
+        actuation[list(_STEER)] = x[2]          # the servo's road-wheel angle, both front wheels
+        out["actuation"] = actuation
+        return out
 
     def report(self, x, command=None, env=None) -> dict:
         """Slip angles, loads, lateral forces and RI per the interface (NaN where the model has none)."""

@@ -18,7 +18,8 @@ computed here and written with the formula that gave it:
   load per tire (``C_alpha_f``, ``C_alpha_r``; ``C_alpha`` their mean), slip stiffness
   K_x = p_kx1 F_z likewise (their mean); friction p_dy1, p_dx1; the Pacejka shape and curvature
   factors p_cy1, p_ey1, with ``tire_model = "pacejka_load"``: B from each wheel's static load, so
-  that stiffness and peak follow the load as CommonRoad's do.
+  that stiffness and peak follow the load as CommonRoad's do;
+* the steer limit ``delta_max`` is the parameter set's ``steering.max`` (the plant's own limit).
 
 ``latstab commonroad-vehicle NAME --out FILE`` writes the file; the shipped
 ``data/vehicles/commonroad_bmw_320i.toml`` is its output for ``bmw_320i``.
@@ -80,7 +81,7 @@ def commonroad_entries(vehicle: str = "bmw_320i") -> dict:
         "pacejka_E": (t.p_ey1, "-", f"{ref} tire: p_ey1"),
         "Q_max": (0.0, "N m", "assumed: steer-only control (CommonRoad takes one acceleration, not wheel torques)"),
         "Q_min": (0.0, "N m", "assumed: steer-only control"),
-        "delta_max": (0.1, "rad", f"assumed: a controller bound at road speeds; the mechanical limit is {p.steering.max} rad"),
+        "delta_max": (p.steering.max, "rad", f"{ref}: steering.max, the road wheels' angle limit"),
         "RI_max": (0.7, "-", "assumed: the general EV's bound"),
         "lambda_max": (0.1, "-", "assumed: the general EV's bound"),
         "alpha_max": (0.10471975511965977, "rad", "assumed: the paper's 6 deg, below this tire's force peak near 0.15 rad"),

@@ -24,6 +24,20 @@ a user's class given as ``module:attr`` is a third):
     plant cannot compute is left out or NaN: it is then marked missing in the metrics,
     never 0.
 
+Optional members:
+
+``actuated`` : tuple of str
+    The entries of ``ACTUATORS`` the plant applies (default: all eight).  A scenario whose
+    controller commands another one (wheel torques on a plant that takes one acceleration)
+    is refused before the run, with the reason.
+``reports_actuation`` : bool
+    ``measure`` also returns ``actuation``: the 8 actuator positions (ACTUATORS order) the
+    wheels hold now, behind the plant's own servo.  Such a plant brings its own actuators: a
+    scenario's non-ideal ``[actuators]`` is not put in front of it a second time.
+
+``latstab plant-check`` (:mod:`vehicle.conformance`) drives a plant through manoeuvres of its
+own and checks these conventions from its outputs; run it on an adapter before trusting it.
+
 Conventions (ISO 8855; every plant reports in them, whatever it uses inside)
 ---------------------------------------------------------------------------
 * ``x, y`` [m]: position in the road plane of the point whose velocity is (u, v_y);
@@ -53,7 +67,7 @@ import math
 from dataclasses import dataclass
 
 from .derived import MIN_SPEED
-from .geometry import WHEELS
+from .geometry import ACTUATORS, WHEELS
 
 #: The measured motion every plant reports (ISO 8855, SI units; see the module card).
 MEASURED = ("x", "y", "psi", "u", "v_y", "r", "phi", "phi_dot")
@@ -121,3 +135,22 @@ def check_plant(plant, where: str = "plant") -> None:
     if missing:
         raise ValueError(f"{where}: {type(plant).__name__} lacks {', '.join(missing)} of the plant interface "
                         "(reset, step, measure, report; see vehicle.plant_interface)")
+    actuated = getattr(plant, "actuated", ACTUATORS)
+    if not (isinstance(actuated, tuple) and set(actuated) <= set(ACTUATORS)):
+        raise ValueError(f"{where}: {type(plant).__name__}.actuated must be a tuple of names from {ACTUATORS}, "
+                         f"got {actuated!r}")
+
+
+def actuated(plant) -> tuple:
+    """The actuators a plant applies (its ``actuated``, else all eight)."""
+    return tuple(getattr(plant, "actuated", ACTUATORS))
+
+
+def check_actuated(plant, commanded, who: str) -> None:
+    """Raise ValueError when ``commanded`` (actuator names a controller changes) holds one the plant
+    cannot apply."""
+    missing = [a for a in commanded if a not in actuated(plant)]
+    if missing:
+        name = getattr(plant, "name", type(plant).__name__)
+        raise ValueError(f"plant {name!r} cannot apply {', '.join(missing)} (it applies {', '.join(actuated(plant))}); "
+                         f"{who} commands them")

@@ -50,6 +50,7 @@ from pathlib import Path
 from .actuators import Actuators
 from .commonroad_plant import MODELS as CR_MODELS, VEHICLES as CR_VEHICLES
 from .datafiles import read_toml, shipped
+from .models import ACTUATOR_CONFIGS
 from .params import VehicleFileError, VehicleParams, load_vehicle
 from .problem import MPCSettings, SettingsError, decision_map, paper_settings
 from .schemas import ScenarioFile, validate
@@ -244,10 +245,18 @@ def parse_scenario(raw: dict, path) -> Scenario:
         if "plant_tire" in vals:
             raise ScenarioFileError(path, "plant.tire", "given twice (also as run.plant_tire)")
         vals["plant_tire"] = plant.pop("tire")
-    if plant["kind"] in COMMONROAD_KINDS and (vals.get("bank", 0.0) or ref.get("kind") == "oval"
-                                              or vehicle.model != "vhs"):
-        raise ScenarioFileError(path, "plant.kind", f"{plant['kind']} has no road bank and no wheel torques: it needs "
-                                                    "a VHS vehicle on a flat road (bank 0, not the oval)")
+    if plant["kind"] in COMMONROAD_KINDS:
+        banks = [vals.get("bank", 0.0)] + [ref.get(k, 0.0) for k in ("bank_turn", "bank_front", "bank_back")]
+        if ref.get("kind") == "oval":
+            banks += [ref["track"].bank_turn, ref["track"].bank_front, ref["track"].bank_back]
+        if any(banks):
+            raise ScenarioFileError(path, "plant.kind", f"{plant['kind']} has no road bank: it needs a flat road "
+                                                        f"(every bank 0), got {max(banks, key=abs)!r} rad")
+        steered = set(ACTUATOR_CONFIGS[settings.actuators]) - {"steer_fl", "steer_fr"}
+        if steered:
+            raise ScenarioFileError(path, "plant.kind", f"{plant['kind']} applies the front steer only (one acceleration, "
+                                                        f"no wheel torques or rear steer); the controller's actuators = "
+                                                        f"{settings.actuators!r} command {', '.join(sorted(steered))}")
     a = doc.actuators
     actuators = Actuators(steer_time_constant=float(a.steer_time_constant), steer_dead_time=float(a.steer_dead_time),
                           torque_time_constant=float(a.torque_time_constant),
