@@ -251,6 +251,22 @@ def build_parser() -> argparse.ArgumentParser:
                     help="speed of the manoeuvres [m/s] (default 20, or 70 %% of an oversteering car's critical speed)")
     pc.set_defaults(handler="comparison.plant_check_cmd")
 
+    sb = sub.add_parser(
+        "stability", help="the closed loop linearized at the scenario's steady trims: spectral radius, mode, delay margin",
+        description="Linearize the closed loop (plant behind its actuators, the controller's filter, dead-time "
+                    "prediction, target and unconstrained MPC law) at each steady condition of the scenario (the "
+                    "straight, the turn) and report the spectral radius, the dominant mode's frequency and damping, "
+                    "and the delay margin (the further plant dead time that makes the loop unstable).  Exit 1 when a "
+                    "condition has spectral radius >= 1.")
+    sb.add_argument("scenario", help="scenario name or TOML path")
+    sb.add_argument("--controller", type=_controller, default="realtime", metavar="CONTROLLER",
+                    help="a controller that exposes its loop state (realtime, cftoc, or a user's module:attr with "
+                         "loop_state/set_loop_state; default realtime)")
+    _add_plant(sb)
+    sb.add_argument("--no-delay-margin", action="store_true", help="leave out the delay margin (about 5 linearizations)")
+    sb.add_argument("--modes", action="store_true", help="also print the largest eigenvalues of each condition")
+    sb.set_defaults(handler="comparison.stability_cmd")
+
     sc = sub.add_parser("scenarios", help="list the shipped scenarios",
                         description="List the scenarios in data/scenarios with their vehicle and settings.")
     sc.set_defaults(handler="comparison.scenario_list")

@@ -211,11 +211,15 @@ def _start_trim(scenario):
         return None
 
 
-def _disturbance_columns(d) -> dict:
-    """The offset-free estimate as columns (lateral [m/s^2] and yaw [rad/s^2] acceleration)."""
+def _disturbance_columns(out) -> dict:
+    """The offset-free estimate as columns ``disturbance_<name>`` (lateral [m/s^2], yaw and roll [rad/s^2],
+    EV wheels [rad/s^2]; vehicle.disturbance)."""
+    d = getattr(out, "disturbance", None)
     if d is None:
         return {}
-    return {"disturbance_lateral": float(d[0]), "disturbance_yaw": float(d[1])}
+    problem = getattr(out, "problem", None)
+    names = getattr(problem, "info", {}).get("disturbance_names") or ("lateral", "yaw", "roll")
+    return {f"disturbance_{n}": float(v) for n, v in zip(names, d)}
 
 
 def start_condition(scenario) -> Start:
@@ -234,6 +238,14 @@ def initial_actuation(scenario) -> np.ndarray:
     if t is not None:
         W[1] = W[3] = t.steer
     return W
+
+
+def ask(ctrl, x: np.ndarray, W: np.ndarray, ref: dict, actuation=None):
+    """One controller step at the measured state x, last command W and the reference of this sample
+    (:class:`ReferenceGenerator`); ``actuation``: what the wheels do, where the plant reports it."""
+    extra = {} if actuation is None else {"actuation": actuation}
+    return ctrl.step(x, W, ref["x_ref"], bank=ref["bank"], kappa=ref["kappa"], y_ref=ref["y_ref"],
+                     psi_ref=ref["psi_ref"], **extra)
 
 
 def run_closed_loop(scenario, controller="realtime", steps: int | None = None, noise: dict | None = None,
@@ -310,9 +322,7 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                 seen[names.index(s)] += sd * rng.normal()
         if ref["bank"] != env.bank:      # the oval's bank changes along the track
             env = V.Environment(bank=ref["bank"], hold_speed=sc.hold_speed)
-        extra = {} if actuation is None else {"actuation": actuation}     # what the wheels do, when it is not W
-        out = ctrl.step(seen, W, ref["x_ref"], bank=ref["bank"], kappa=ref["kappa"], y_ref=ref["y_ref"],
-                        psi_ref=ref["psi_ref"], **extra)
+        out = ask(ctrl, seen, W, ref, actuation)
         W = np.asarray(out.command, float)
         diag = plant_obj.report(x_plant, W, env)
         row = {"t": k * sc.dt, **state}
@@ -330,7 +340,7 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                     "margin_RI": p.RI_max - abs(ri), "solve_time": out.solve_time, "step_time": out.step_time,
                     "iterations": out.iterations, "status": out.status, "flags": ",".join(out.flags),
                     "phase": getattr(out, "phase", ""),
-                    **_disturbance_columns(getattr(out, "disturbance", None)),
+                    **_disturbance_columns(out),
                     "cost": out.cost})
         rows.append(row)
         try:

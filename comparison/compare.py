@@ -22,6 +22,7 @@ from .closed_loop import run_closed_loop
 from .crosscheck import crosscheck
 from .metrics import closed_loop_cost, driven_xy, trajectory_metrics
 from .plotting import pyplot, save
+from .stability import preflight
 from .tables import file_label, format_frame, write_csv
 
 
@@ -32,6 +33,12 @@ def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), ste
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     trajs, rows = {}, []
     n = steps or sc.steps
+    checks = {}
+    for ctrl in controllers:        # a loop that is unstable about its steady state is named before the runs
+        check = preflight(sc, ctrl)
+        if check is not None:
+            checks[ctrl] = check[0]
+            print(check[1], flush=True)
     for i, ctrl in enumerate(controllers):
         df = run_closed_loop(sc, ctrl, steps=n,
                              progress=(lambda d, t, l, i=i: progress(i * n + d, len(controllers) * n, l))
@@ -42,6 +49,8 @@ def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), ste
         st = df.solve_time.iloc[1:] if len(df) > 1 else df.solve_time
         m.update({"solve_p50_ms": st.median() * 1e3, "solve_p99_ms": st.quantile(0.99) * 1e3,
                   "solve_max_ms": st.max() * 1e3})
+        if ctrl in checks:
+            m["spectral_radius"] = checks[ctrl]
         rows.append({"controller": ctrl, **m})
     table = pd.DataFrame(rows).set_index("controller")
     if "nmpc" in table.index:

@@ -34,11 +34,15 @@ model, Ipopt), with the realtime variants of ``CONTROLLERS``.  This is where
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from vehicle.actuators import servo
+from vehicle.disturbance import estimator_for
+from vehicle.plant import Environment, Plant
 from vehicle.problem import build_problem
 from vehicle.tires import make_tire
 
@@ -75,6 +79,18 @@ class RealtimeController:
         from realtime import RealtimeMPC
         self.mpc = RealtimeMPC(params, settings, **options)
 
+    def loop_state(self) -> np.ndarray:
+        """What the controller carries between steps that moves with the loop (its estimator's state and the
+        commands on their way), as one vector; empty when it carries nothing (comparison.stability)."""
+        est = self.mpc.estimator
+        return est.loop_state() if est is not None else np.zeros(0)
+
+    def set_loop_state(self, v) -> None:
+        """The inverse of :meth:`loop_state`; the previous plan is dropped (it only warm-starts)."""
+        if self.mpc.estimator is not None:
+            self.mpc.estimator.set_loop_state(v)
+        self.mpc._prev = None
+
     def step(self, x, W0, x_ref, **ref) -> ControlStep:
         r = self.mpc.step(x, W0, x_ref, **ref)
         return ControlStep(command=r.command, status=r.status, solve_time=r.solve_time, step_time=r.step_time,
@@ -94,22 +110,25 @@ class CFTOCController:
         self.tire = make_tire(params)
         self.solver = CFTOC(options)
         self._prev = None
-        from vehicle.disturbance import DisturbanceEstimator
-        self.estimator = DisturbanceEstimator() if settings.offset_free else None
+        self.estimator = estimator_for(params, settings)
+
+    def loop_state(self) -> np.ndarray:
+        """As :meth:`RealtimeController.loop_state`."""
+        return self.estimator.loop_state() if self.estimator is not None else np.zeros(0)
+
+    def set_loop_state(self, v) -> None:
+        if self.estimator is not None:
+            self.estimator.set_loop_state(v)
+        self._prev = None
 
     def step(self, x, W0, x_ref, **ref) -> ControlStep:
         t0 = time.perf_counter()
-        prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, previous_plan=self._prev, **ref)
-        if self.estimator is not None:
-            from vehicle.disturbance import with_disturbance
-            prob = with_disturbance(prob, self.estimator.update(prob))
+        prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, previous_plan=self._prev,
+                             estimator=self.estimator, **ref)
         sol = self.solver.solve(prob)
         self._prev = (sol.x, prob.increments(sol.u), prob.W0) if sol.ok else None
         out = _reference_step(prob, sol, t0, self.params)
-        if self.estimator is not None:
-            held = prob.decisions_of(np.zeros((1, prob.m)))[0]        # what holding W0 is, as decisions
-            self.estimator.applied(prob, sol.u[0] if "failed" not in out.flags else held)
-            out.disturbance = self.estimator.estimate
+        out.disturbance = prob.info.get("disturbance")
         return out
 
 
@@ -126,13 +145,44 @@ class NMPCController:
         self.params, self.settings = params, settings
         self.tire = make_tire(params)
         self.solver = NMPC(params, settings, bank=bank, options=options, speed=speed)
+        self.estimator = estimator_for(params, settings)         # the dead time's commands, the servo's angle
 
     def step(self, x, W0, x_ref, **ref) -> ControlStep:
         t0 = time.perf_counter()
-        prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, **ref)
-        sol = self.solver.solve(prob, x, y_ref=ref.get("y_ref", 0.0), psi_ref=ref.get("psi_ref", 0.0),
-                                x_start=prob.info.get("start_x"))
+        prob = build_problem(self.params, self.settings, x, W0, x_ref, tire=self.tire, estimator=self.estimator, **ref)
+        y_ref, psi_ref = ref.get("y_ref", 0.0), ref.get("psi_ref", 0.0)
+        if self.settings.dead_time:
+            # the plant model itself over the dead time, with the commands on their way through the servo
+            x, (y_ref, psi_ref) = self._over_dead_time(x, W0, ref, prob), self._line_ahead(x, ref)
+        sol = self.solver.solve(prob, x, y_ref=y_ref, psi_ref=psi_ref)
         return _reference_step(prob, sol, t0, self.params)
+
+    def _over_dead_time(self, x, W0, ref, prob):
+        plant = Plant(self.params, self.tire, Environment(bank=ref.get("bank", 0.0)),
+                      max_step=2e-3 if self.params.model == "general_ev" else 0.02)
+        tau = self.settings.steer_time_constant
+        info = prob.info.get("servo")
+        steer = np.arange(1, 8, 2)
+        delta = None
+        if info is not None:        # the servo's angle at this sample, per wheel (the model's, before the dead time)
+            delta = np.asarray(ref.get("actuation", W0), float)[steer] if ref.get("actuation") is not None \
+                else np.asarray(W0, float)[steer]
+        for span, W in self.estimator.pending():
+            n = max(1, int(np.ceil(span / 5e-3 - 1e-9)))
+            for _ in range(n):
+                W_now = np.array(W, float)
+                if delta is not None:
+                    delta, mean = servo(delta, W_now[steer], tau, np.inf, span / n)
+                    W_now[steer] = mean
+                x = plant.step(x, W_now, span / n)
+        return x
+
+    def _line_ahead(self, x, ref):
+        """The reference line's offset and heading at the station the car reaches over the dead time."""
+        ds = float(x[3]) * self.settings.dead_time
+        k0 = float(np.asarray(ref.get("kappa", 0.0)).flat[0])
+        y_ref, psi_ref = ref.get("y_ref", 0.0), ref.get("psi_ref", 0.0)
+        return y_ref + ds * math.sin(psi_ref + 0.5 * k0 * ds), psi_ref + k0 * ds
 
 
 def _reference_step(prob, sol, t0, params) -> ControlStep:

@@ -79,8 +79,7 @@ def _make_inner(scenario, spec, plant_params):
     if kind.startswith("commonroad-"):
         from vehicle.commonroad_plant import CommonRoadPlant
         track = scenario.reference.get("track")
-        bank = scenario.bank or (max((track.bank_turn, track.bank_front, track.bank_back), key=abs)
-                                 if scenario.reference.get("kind") == "oval" else 0.0)
+        bank = scenario.bank or (max(track.banks(), key=abs) if track is not None else 0.0)
         if bank:
             raise ValueError(f"plant {kind!r} has no road bank; the scenario's road has a bank of {bank} rad")
         opts = {k: v for k, v in spec.items() if k != "kind"}

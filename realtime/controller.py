@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vehicle.disturbance import DisturbanceEstimator, with_disturbance
+from vehicle.disturbance import estimator_for
 from vehicle.problem import MPCProblem, MPCSettings, build_problem, clip_command
 from vehicle.tires import make_tire
 
@@ -91,7 +91,8 @@ class StepResult:
     cost: float
     problem: MPCProblem = field(repr=False)
     solution: QPSolution = field(repr=False, default=None)
-    #: the offset-free estimate (lateral [m/s^2], yaw [rad/s^2] acceleration) the plan used, or None
+    #: the offset-free disturbance estimate the plan used (``problem.info["disturbance_names"]`` order:
+    #: lateral [m/s^2], yaw [rad/s^2], roll [rad/s^2], EV wheels [rad/s^2]), or None
     disturbance: np.ndarray = None
     #: why the step is not what the solver returned (a non-finite answer, replaced by the fallback)
     message: str = ""
@@ -143,7 +144,7 @@ class RealtimeMPC:
         """Forget the previous plan (warm start and trajectory linearization) and the disturbance estimate."""
         self._prev = None
         self._K = None
-        self.estimator = DisturbanceEstimator() if self.settings.offset_free else None
+        self.estimator = estimator_for(self.params, self.settings)
 
     def step(self, plant_x, W0, x_ref, *, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
              psi_ref: float = 0.0, actuation=None) -> StepResult:
@@ -164,9 +165,7 @@ class RealtimeMPC:
             problem = build_problem(self.params, self.settings, plant_x, W0, x_ref, tire=self.tire, bank=bank,
                                     kappa=kappa, y_ref=y_ref, psi_ref=psi_ref, previous_plan=prev_plan,
                                     zoh=kernel.zoh if kernel.enabled and kernel.available() else None,
-                                    stage=kernel.stage, actuation=actuation)
-            if self.estimator is not None:
-                problem = with_disturbance(problem, self.estimator.update(problem))
+                                    stage=kernel.stage, actuation=actuation, estimator=self.estimator)
             t1 = time.perf_counter()
             if self._K is None or self.refresh_gain:
                 self._K = stabilizing_gain(problem)
@@ -222,8 +221,6 @@ class RealtimeMPC:
             scale = np.maximum(np.maximum(np.abs(problem.h_lb), np.abs(problem.h_ub)), 1e-12)
             if np.max(slack / scale) > SLACK_FLAG:
                 flags.append("slack")
-        if self.estimator is not None:
-            self.estimator.applied(problem, u_plan[0])
         if read is not None:                    # W0 + G u_0 within the actuators' limits, as below
             command = read.command
         else:
@@ -239,7 +236,7 @@ class RealtimeMPC:
             max_slack=dict(zip(problem.constraint_names, (read.max_slack if read is not None
                                                           else slack.max(axis=0, initial=0.0)).tolist())),
             cost=float(cost), problem=problem, solution=sol if not fallback else None,
-            message=message, disturbance=None if self.estimator is None else self.estimator.estimate,
+            message=message, disturbance=problem.info.get("disturbance"),
         )
         self._prev = result
         t4 = time.perf_counter()

@@ -119,7 +119,8 @@ class FusedStep:
             from .chain import SolveChain
             s = mpc.settings
             ok = (isinstance(chain, SolveChain) and s.linearization == "paper" and s.discretization == "zoh"
-                  and not s.dead_time and not s.steer_rate_max and kernel.available() and kernel._STEP is not None
+                  and not s.dead_time and not s.steer_rate_max and not s.steer_time_constant and not s.offset_free
+                  and kernel.available() and kernel._STEP is not None
                   and kernel._stage_constants(mpc.params, mpc.tire) is not None)
             self._static_ok = (key, ok)
         return (self._static_ok[1] and mpc._K is not None and kernel.enabled and not mpc.refresh_gain

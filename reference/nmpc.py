@@ -7,7 +7,8 @@ states, plus for the VHS car the path errors e_y [m], e_psi [rad] with
     e_y_dot = u sin(e_psi) + v_y cos(e_psi),
     e_psi_dot = r - kappa (u cos(e_psi) - v_y sin(e_psi)) / (1 - kappa e_y),
 which is the plant's pose kinematics about a reference line of curvature
-kappa.  Body and wheel derivatives come from :func:`vehicle.plant.plant_rhs`
+kappa.  With a servo model (``steer_time_constant``) each steer decision has a
+servo state, the angle the plant's steer sees: delta_dot = (W0 + u - delta)/tau.  Body and wheel derivatives come from :func:`vehicle.plant.plant_rhs`
 evaluated with the Pyomo math-ops namespace :data:`PYOMO`: nonlinear tire
 forces (the vehicle's tire law), steering geometry, load transfer, gravity on
 the bank.  One RK4 step (``substeps`` of them per sample) links x_k to x_{k+1}.
@@ -88,8 +89,11 @@ class NMPC:
         self.p, self.settings = params, settings
         self.tire = tire or make_tire(params)
         self.substeps, self.options, self.warm_start = int(substeps), options, warm_start
-        self.states = nmpc_states(params)
         self.decisions, self.G = decision_map(settings)
+        # with a servo model: one servo state per steer decision (vehicle.models.servo)
+        self._servo = [(f"servo_{d}", l) for l, d in enumerate(self.decisions) if d.startswith("steer")] \
+            if settings.steer_time_constant else []
+        self.states = nmpc_states(params) + tuple(name for name, _ in self._servo)
         self._bank = None
         self.model = self.session = None
         self._build(bank)
@@ -100,9 +104,17 @@ class NMPC:
         state = {"x": 0.0, "y": 0.0, "psi": 0.0, "u": M.speed, **xs}
         if "e_y" in xs:
             state["y"], state["psi"] = xs["e_y"], xs["e_psi"]
+        W = list(W)
+        servo = {}
+        for name, l in self._servo:        # the plant's steer is the servo's angle; the servo follows the command
+            a = int(np.argmax(self.G[:, l]))
+            servo[name] = (W[a] - xs[name]) / self.settings.steer_time_constant
+            for act in np.flatnonzero(self.G[:, l]):
+                W[act] = xs[name]
         inputs = dict(zip(ACTUATORS, W))
         d = plant_rhs(state, inputs, p, self.tire, Environment(bank=self._bank, hold_speed=True), PYOMO)
-        out = {s: d[s] for s in self.states if s not in ("e_y", "e_psi")}
+        out = {s: d[s] for s in self.states if s not in ("e_y", "e_psi") and s not in servo}
+        out.update(servo)
         if "e_y" in xs:
             e_y, e_psi, v, u, kap = xs["e_y"], xs["e_psi"], xs["v_y"], M.speed, M.kappa[k]
             out["e_y"] = u * pyo.sin(e_psi) + v * pyo.cos(e_psi)
@@ -139,7 +151,7 @@ class NMPC:
         N, h = s.N, s.dt / self.substeps
         S = self.states
         self._model_states = (("e_y", "e_psi") if s.path_model else ("y",)) + ("v_y", "r", "phi", "phi_dot") \
-            if p.model == "vhs" else S
+            if p.model == "vhs" else nmpc_states(p)
         n_cost, m = len(self._model_states), len(self.decisions)
         c = sum(4 if k == "wheel_speed" else 1 for k in s.constraints)
         self._nc = c
@@ -215,10 +227,13 @@ class NMPC:
         self._fresh = True
 
     # ------------------------------------------------------------------ solve
-    def initial_state(self, plant_x: np.ndarray, y_ref: float = 0.0, psi_ref: float = 0.0) -> np.ndarray:
-        """The NMPC's state vector read off a plant state."""
+    def initial_state(self, plant_x: np.ndarray, y_ref: float = 0.0, psi_ref: float = 0.0,
+                      servo: np.ndarray | None = None) -> np.ndarray:
+        """The NMPC's state vector read off a plant state (and the servo angles, with a servo model)."""
         x = dict(zip(plant_states(self.p), np.asarray(plant_x, float)))
         x["e_y"], x["e_psi"] = x["y"] - y_ref, x["psi"] - psi_ref
+        for (name, _), v in zip(self._servo, servo if servo is not None else ()):
+            x[name] = float(v)
         return np.array([x[s] for s in self.states])
 
     def parameter_vector(self, problem, x0: np.ndarray, speed: float) -> np.ndarray:
@@ -249,14 +264,18 @@ class NMPC:
     def solve(self, problem, plant_x: np.ndarray, y_ref: float = 0.0, psi_ref: float = 0.0,
               x_start: np.ndarray | None = None) -> ReferenceSolution:
         """Solve the nonlinear MPC from a plant state with ``problem``'s cost, references and bounds
-        (``x_start``: the plant state to start from instead, e.g. predicted over a dead time).  With the
-        rate-aware form the returned ``u`` are the problem's decisions (rates), like the CFTOC's."""
+        (``x_start``: the plant state to start from instead, e.g. predicted over a dead time; the servo
+        angles are the problem's first state's).  With the rate-aware form the returned ``u`` are the
+        problem's decisions (rates), like the CFTOC's."""
         if x_start is not None:
             plant_x = x_start
         if abs(problem.bank - self._bank) > 1e-12:
             self._build(problem.bank)
         speed = problem.info["speed"]
-        x0 = self.initial_state(plant_x, y_ref, psi_ref)
+        servo = problem.info.get("servo")
+        if bool(servo) != bool(self._servo):
+            raise ValueError("the problem and the NMPC disagree on the servo model (steer_time_constant)")
+        x0 = self.initial_state(plant_x, y_ref, psi_ref, problem.x0[servo["states"]] if servo else None)
         pvec = self.parameter_vector(problem, x0, speed)
         M = self.model
         start = None

@@ -9,6 +9,9 @@ x_{k+1} = Ad x_k + Ed W0 + Bd U_k + Dd + Cd_phi phi_r + Cd_kappa kappa_ref.
   [[A, [E D C_phi C_kappa]], [0, 0]] dt; Bd = Ed T_w because B = E T_w.
 * ``"euler"``: forward Euler, Ad = I + A dt, the rest times dt (the authors'
   choice; unstable for the EV's fast wheel poles at dt = 0.1 s).
+
+:func:`discretize_held` holds further columns (constant disturbances) in the same exponential;
+:func:`propagate` moves a state exactly over pieces of held actuation (a dead time's commands).
 """
 from __future__ import annotations
 
@@ -64,32 +67,62 @@ def discretize(model: LinearModel, dt: float, method: str = "zoh", zoh=None) -> 
     ``"zoh"`` instead of the augmented matrix exponential (the realtime
     controller passes its compiled one, :func:`realtime.kernel.zoh`).
     """
+    return discretize_held(model, dt, None, method, zoh)[0]
+
+
+def discretize_held(model: LinearModel, dt: float, extra: np.ndarray | None, method: str = "zoh",
+                    zoh=None) -> tuple[DiscreteModel, np.ndarray | None]:
+    """:func:`discretize`, and the same hold of ``extra`` further columns (n x k: inputs held over dt,
+    such as constant disturbances) in the same exponential; (model, None) without ``extra``."""
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    n = model.A.shape[0]
     cols = [model.E, model.D[:, None], model.C_phi[:, None], model.C_kappa[:, None]]
-    G = np.hstack(cols)
+    if extra is not None:
+        cols.append(np.asarray(extra, float))
+    Ad, Gd = hold(model.A, np.hstack(cols), dt, method, zoh)
+    k = model.E.shape[1]
+    Ed = Gd[:, :k]
+    Bd = Ed @ model.T_w
+    Dd, Cp, Ck = Gd[:, k], Gd[:, k + 1], Gd[:, k + 2]
+    d = DiscreteModel(model=model, dt=float(dt), method=method, Ad=Ad, Ed=Ed, Bd=Bd, Dd=Dd, Cd_phi=Cp, Cd_kappa=Ck)
+    return d, (Gd[:, k + 3:] if extra is not None else None)
+
+
+def hold(A: np.ndarray, G: np.ndarray, dt: float, method: str = "zoh", zoh=None) -> tuple[np.ndarray, np.ndarray]:
+    """(Ad, Gd) of x_dot = A x + G w with w held over dt [s]: exactly (``"zoh"``; by the callable ``zoh``
+    (A, dt) -> (e^{A dt}, int_0^dt e^{A s} ds) where given) or by forward Euler."""
+    n = A.shape[0]
     if method == "zoh" and zoh is not None:
-        Ad, Gam = zoh(model.A, dt)
-        Gd = Gam @ G
-    elif method == "zoh":
+        Ad, Gam = zoh(A, dt)
+        return Ad, Gam @ G
+    if method == "zoh":
         # expm([[A, G], [0, 0]] dt) = [[Ad, Gam G], [0, I]], Gam = int_0^dt e^(A s) ds: with more
         # held columns than states, exponentiate [[A, I], [0, 0]] (2n square) for Gam and multiply
         m = G.shape[1]
         right = np.eye(n) if m > n else G
         k_aug = right.shape[1]
         M = np.zeros((n + k_aug, n + k_aug))
-        M[:n, :n] = model.A
+        M[:n, :n] = A
         M[:n, n:] = right
         Phi = expm(M * dt)
-        Ad = Phi[:n, :n]
-        Gd = Phi[:n, n:] @ G if m > n else Phi[:n, n:]
-    else:
-        Ad, Gd = np.eye(n) + model.A * dt, G * dt
-    k = model.E.shape[1]
-    Ed = Gd[:, :k]
-    Bd = Ed @ model.T_w
-    Dd, Cp, Ck = Gd[:, k], Gd[:, k + 1], Gd[:, k + 2]
-    return DiscreteModel(model=model, dt=float(dt), method=method, Ad=Ad, Ed=Ed, Bd=Bd, Dd=Dd, Cd_phi=Cp, Cd_kappa=Ck)
+        return Phi[:n, :n], (Phi[:n, n:] @ G if m > n else Phi[:n, n:])
+    return np.eye(n) + A * dt, G * dt
+
+
+def propagate(model: LinearModel, x: np.ndarray, pieces, bank: float = 0.0, kappa: float = 0.0,
+              extra: np.ndarray | None = None, extra_value: np.ndarray | None = None, zoh=None) -> np.ndarray:
+    """The model's state after ``pieces``, each (duration [s], actuation W (8,)) held in turn, from x:
+    exact (ZOH) for piecewise-constant actuation, with ``extra`` columns (n x k) times ``extra_value`` (k)
+    held throughout (a constant disturbance)."""
+    x = np.asarray(x, float)
+    const = model.D + model.C_phi * bank + model.C_kappa * kappa
+    if extra is not None:
+        const = const + np.asarray(extra, float) @ np.asarray(extra_value, float)
+    for span, W in pieces:
+        if span <= 0.0:
+            continue
+        Ad, g = hold(model.A, (model.E @ np.asarray(W, float) + const)[:, None], span, "zoh", zoh)
+        x = Ad @ x + g[:, 0]
+    return x

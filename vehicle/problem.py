@@ -25,14 +25,17 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from .actuators import servo
 from .records import cached_hash
 from .derived import (check_speed, friction_circle_torque, rollover_coefficients, wheel_loads, wheel_slips,
                       wheel_speed_bounds, yaw_rate_bound)
-from .discretize import METHODS, discretize
+from .discretize import METHODS, discretize, discretize_held, propagate
+from .disturbance import DISTURBANCE_NOISE, MEASUREMENT_NOISE, STATE_NOISE, disturbance_columns, roll_sign_of
 from .geometry import ACTUATORS, WHEELS
 from .models import (VARIANTS, ACTUATOR_CONFIGS, actuator_matrix, linear_model, model_state, model_structure,
                      operating_point)
 from .models import vhs
+from .models.servo import servo_rows, with_servo
 from .params import VehicleParams
 from .plant import plant_states
 from .records import build_frozen
@@ -110,11 +113,29 @@ class MPCSettings:
         Weight on the steering rate [1/(rad/s)^2] per stage, with ``steer_rate_max``; at
         least 1e-6 R is used, which keeps the QP strictly convex in its decisions.
     dead_time : float
-        Known actuator dead time [s]: the state the plan starts from is predicted over it
-        with the actuation already on its way (the controller's own nonlinear plant model).
+        Known actuator dead time [s]: the state the plan starts from is the model's state after
+        it, predicted exactly with the commands already on their way (the queue of commands
+        sent, through the servo model) and the disturbance estimate.
+    steer_time_constant : float
+        The steering servo's first-order time constant [s] the model carries (0: none): one
+        servo state per steer decision, its angle what the vehicle sees
+        (:mod:`vehicle.models.servo`).  A scenario's ``[controller]`` without it takes its
+        ``[actuators]`` value.
     offset_free : bool
-        Estimate a constant lateral and yaw disturbance on the model by a Kalman filter and
-        predict with it (:mod:`vehicle.disturbance`): no steady offset on a mismatched plant.
+        Offset-free tracking (:mod:`vehicle.disturbance`, :mod:`vehicle.targets`): a Kalman filter
+        of the body, servo and a constant disturbance on each dynamic body row, and each step a
+        steady-state target from the estimate and the reference, which the plan tracks: no steady
+        offset in the tracked outputs on a mismatched plant.
+    offset_free_outputs : tuple of str or None
+        The tracked outputs of the target (None: ``e_y`` on the path model, ``y`` on the 5-state
+        model, ``r`` on the EV).
+    disturbance_noise : tuple of 4 float
+        Per-sample standard deviations of the disturbances' random walk in the filter: lateral
+        [m/s^2], yaw [rad/s^2], roll [rad/s^2], each wheel [rad/s^2] (EV).
+    state_noise : float
+        Per-sample standard deviation of the model's prediction error on each filtered state.
+    measurement_noise : float
+        Standard deviation of each measured state in the filter.
     slack_quadratic : float
         Adds slack_quadratic * slack_penalty * (s / bound)^2 per slack.  It
         changes nothing while the constraints can be met (the L1 part stays
@@ -142,7 +163,12 @@ class MPCSettings:
     steer_rate_max: float | None = None
     steer_rate_weight: float = 0.0
     dead_time: float = 0.0
+    steer_time_constant: float = 0.0
     offset_free: bool = False
+    offset_free_outputs: tuple | None = None
+    disturbance_noise: tuple = DISTURBANCE_NOISE
+    state_noise: float = STATE_NOISE
+    measurement_noise: float = MEASUREMENT_NOISE
 
     def __post_init__(self):
         if not (isinstance(self.N, int) and 1 <= self.N <= 500):
@@ -189,9 +215,22 @@ class MPCSettings:
                                 "steer, which only the rate-aware form carries as a model state")
         if not isinstance(self.offset_free, bool):
             raise SettingsError(f"offset_free must be true or false, got {self.offset_free!r}")
-        d = self.dead_time
-        if not (isinstance(d, (int, float)) and not isinstance(d, bool) and 0 <= d <= 1.0):
-            raise SettingsError(f"dead_time must be in [0, 1] s, got {d!r}")
+        for name in ("dead_time", "steer_time_constant"):
+            d = getattr(self, name)
+            if not (isinstance(d, (int, float)) and not isinstance(d, bool) and 0 <= d <= 1.0):
+                raise SettingsError(f"{name} must be in [0, 1] s, got {d!r}")
+        noise = self.disturbance_noise
+        if not (isinstance(noise, tuple) and len(noise) == 4
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1e3 for v in noise)):
+            raise SettingsError(f"disturbance_noise must be 4 standard deviations in (0, 1e3] (lateral, yaw, roll, "
+                                f"wheel), got {noise!r}")
+        for name in ("state_noise", "measurement_noise"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1e3):
+                raise SettingsError(f"{name} must be a standard deviation in (0, 1e3], got {v!r}")
+        outs = self.offset_free_outputs
+        if outs is not None and not (isinstance(outs, tuple) and outs and all(isinstance(o, str) for o in outs)):
+            raise SettingsError(f"offset_free_outputs must be a list of model state names, got {outs!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -526,7 +565,7 @@ def reference_rows(x_ref, n: int, N: int) -> np.ndarray:
 def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, W0: np.ndarray,
                   x_ref: np.ndarray, *, tire=None, bank: float = 0.0, kappa=0.0, y_ref: float = 0.0,
                   psi_ref: float = 0.0, previous_plan: tuple | None = None, measured_x: np.ndarray | None = None,
-                  zoh=None, stage=None, actuation: np.ndarray | None = None) -> MPCProblem:
+                  zoh=None, stage=None, actuation: np.ndarray | None = None, estimator=None) -> MPCProblem:
     """Build one step's MPC problem from the (measured) plant state.
 
     Parameters
@@ -568,6 +607,11 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         (p, settings, plant_x, W0, tire, bank, x0) -> the first stage's (op, model,
         caps) as :func:`numpy_stage` returns them, or None to take the numpy path
         (the realtime controller passes its compiled ``realtime.kernel.stage``).
+    estimator : StateEstimator, optional
+        What the controller carries between steps (:class:`vehicle.disturbance.StateEstimator`):
+        the commands on their way (the dead time's), the servo's angle and, with
+        ``offset_free``, the filtered state and the disturbances.  Without it the dead time's
+        actuation is W0 and the servo's angle ``actuation`` (else W0's).
     """
     plant_x, W0, kap, actuation = check_step_inputs(p, settings, plant_x, W0, bank=bank, kappa=kappa, y_ref=y_ref,
                                                    psi_ref=psi_ref, actuation=actuation)
@@ -575,24 +619,6 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     u = check_speed(plant_x[names.index("u")])
     N = settings.N
     tire = tire or _default_tire(p)          # once here, not in every stage's operating point
-    if settings.dead_time:
-        # the commands already sent act for the dead time: start the plan where they take the car
-        from .plant import Environment, Plant
-        held = W0 if actuation is None else actuation
-        # one RK4 step per 20 ms on the VHS car (its lateral poles are near -50 1/s); the EV's wheel
-        # spin needs 2 ms
-        step_max = 2e-3 if p.model == "general_ev" else 0.02
-        plant_x = Plant(p, tire, Environment(bank=bank), max_step=step_max).step(plant_x, held, settings.dead_time)
-        # the reference line at the predicted station: it turns by kappa ds over the ds driven
-        ds = float(plant_x[names.index("u")]) * settings.dead_time
-        k0 = float(kap.flat[0])
-        y_ref, psi_ref = y_ref + ds * math.sin(psi_ref + 0.5 * k0 * ds), psi_ref + k0 * ds
-        if actuation is not None and settings.steer_rate_max:
-            # meanwhile the servo turns toward W0, at most at its rate
-            step = np.clip(W0 - actuation, -settings.steer_rate_max * settings.dead_time,
-                           settings.steer_rate_max * settings.dead_time)
-            actuation = actuation + np.where(np.arange(8) % 2 == 1, step, W0 - actuation)
-        u = check_speed(plant_x[names.index("u")])
     struct = model_structure(p, u, settings.variant, settings.path_model)
     states = struct.states
     n = len(states)
@@ -614,7 +640,7 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     base_mode = "jacobian" if exact else "paper"
     along = mode in ("trajectory", "jacobian_trajectory")
     if previous_plan is not None and np.shape(previous_plan[0])[1] != len(states):
-        # a rate-aware plan carries its steer increments as states: the vehicle's come first
+        # a plan with servo or increment states: the vehicle's come first
         previous_plan = (np.asarray(previous_plan[0])[:, :len(states)],) + tuple(previous_plan[1:])
     if along and previous_plan is not None and _needed_slack(st, previous_plan[0]):
         # a plan that had to violate a state constraint predicts states the constraints exist to
@@ -636,20 +662,61 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     elif along and mode == settings.linearization:
         mode = f"{base_mode} (no previous plan)"
     time_invariant = not stages_vary
+    # the servo states and the disturbances' columns: the stages' continuous models augmented and held again
+    servo = bool(settings.steer_time_constant) and any(d.startswith("steer") for d in decisions)
+    Bdist = None
+    lm0 = d0.model
+    if servo or settings.offset_free:
+        stages, Bdist, lm0 = _augmented_stages(p, settings, st, stages, time_invariant, servo, zoh)
+    states_all = lm0.states
+    n_all = len(states_all)
+    if servo:
+        held = W0 if actuation is None else actuation
+        x0 = np.concatenate([x0, held[st["w_index"][servo_rows(decisions)]]])
+    d_hat = None
+    info_extra = {}
+    if estimator is not None:
+        x0, d_hat = estimator.update(lm0, x0, W0, float(bank), float(kap.flat[0]), actuation is not None, zoh)
+        if d_hat is not None:
+            info_extra["disturbance"] = d_hat
+            info_extra["disturbance_names"] = estimator.names
+    if settings.dead_time:
+        # the commands already sent act for the dead time: the plan starts where they take the model
+        pieces = estimator.pending() if estimator is not None else [(settings.dead_time, W0)]
+        if not servo and actuation is not None and settings.steer_rate_max:
+            # no servo in the model, but the steer the wheels hold now is known: over the dead time they
+            # turn toward the commands at most at the rate limit, and the rate form starts where they get
+            pieces, actuation = _rate_limited(pieces, actuation, settings.steer_rate_max)
+        E_d = disturbance_columns(states_all, roll_sign_of(p)) if d_hat is not None else None
+        x0 = propagate(lm0, x0, pieces, float(bank), float(kap.flat[0]), E_d, d_hat, zoh)
+        info_extra["start_model"] = x0.copy()
     if time_invariant:  # read-only views: no copies on the realtime path
-        A, B, Ed = _repeat(d0.Ad, N), _repeat(d0.Ed @ st["TG"], N), _repeat(d0.Ed, N)
-        Dd, Cphi, Ckap = _repeat(d0.Dd, N), _repeat(d0.Cd_phi, N), _repeat(d0.Cd_kappa, N)
+        d0a = stages[0]
+        A, B, Ed = _repeat(d0a.Ad, N), _repeat(d0a.Ed @ st["TG"], N), _repeat(d0a.Ed, N)
+        Dd0 = d0a.Dd if d_hat is None else d0a.Dd + Bdist[0] @ d_hat
+        Dd, Cphi, Ckap = _repeat(Dd0, N), _repeat(d0a.Cd_phi, N), _repeat(d0a.Cd_kappa, N)
     else:
         A = np.stack([d.Ad for d in stages])
         B = np.stack([d.Bd @ G for d in stages])
         Ed = np.stack([d.Ed for d in stages])
         Dd = np.stack([d.Dd for d in stages])
+        if d_hat is not None:
+            Dd = Dd + np.einsum("kij,j->ki", Bdist, d_hat)
         Cphi = np.stack([d.Cd_phi for d in stages])
         Ckap = np.stack([d.Cd_kappa for d in stages])
     x_ref = reference_rows(x_ref, n, N)
     Q, R, P = st["Q"], st["R"], st["P"]
+    H = st["H"]
+    if n_all > n:               # the servo states: no weight, no constraint, their reference follows the target
+        extra = n_all - n
+        Q = np.pad(Q, ((0, extra), (0, extra)))
+        P = None if P is None else np.pad(P, ((0, extra), (0, extra)))
+        H = np.pad(H, ((0, 0), (0, extra)))
+        x_ref = np.pad(x_ref, ((0, 0), (0, extra)))
+        if servo:
+            x_ref[:, n:] = W0[st["w_index"][servo_rows(decisions)]]
     if P is None:
-        P = solve_discrete_are(d0.Ad, d0.Bd @ G, Q, R)
+        P = solve_discrete_are(stages[0].Ad, stages[0].Bd @ G, Q, R)
     # input bounds on increments (paper eq. input constraints, MODEL_NOTES 4), about W0
     W_dec = W0[st["w_index"]]
     lo, hi = st["lo_abs"] - W_dec, st["hi_abs"] - W_dec
@@ -668,15 +735,94 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
         i = int(np.argmax(lo > hi))
         raise SettingsError(f"input bounds of {decisions[i]} are empty: [{lo[i]:.6g}, {hi[i]:.6g}] about W0")
     kappa = np.full(N, float(kap)) if kap.ndim == 0 else kap.copy()   # kap: checked above, (N,) or scalar
-    parts = dict(states=states, decisions=decisions, constraint_names=st["names"], N=N, dt=settings.dt,
+    parts = dict(states=states_all, decisions=decisions, constraint_names=st["names"], N=N, dt=settings.dt,
                  A=A, B=B, Ed=Ed, Dd=Dd, Cphi=Cphi, Ckap=Ckap, x0=x0, x_ref=x_ref, Q=Q, R=R, P=P,
-                 u_lb=lo, u_ub=hi, H=st["H"], h_lb=st["h_lb"], h_ub=st["h_ub"], rho=st["rho"], G=G, W0=W0,
+                 u_lb=lo, u_ub=hi, H=H, h_lb=st["h_lb"], h_ub=st["h_ub"], rho=st["rho"], G=G, W0=W0,
                  bank=float(bank), kappa=kappa, rho_quadratic=st["rho_quadratic"],
                  info={"linearization": mode, "speed": u, "tires": op0.tires, "time_invariant": time_invariant,
-                       "start_x": plant_x})
+                       "start_x": plant_x, "vehicle_states": n, **info_extra})
+    if servo:
+        parts["info"]["servo"] = {"rows": servo_rows(decisions), "states": np.arange(n, n_all),
+                                  "time_constant": settings.steer_time_constant, "model": lm0}
+    if Bdist is not None:
+        parts["info"]["disturbance_map"] = Bdist[0]
     if settings.steer_rate_max:
-        _rate_form(parts, settings, st, W0 if actuation is None else actuation, time_invariant, p)
+        # with a servo model the increments start at the last command (W0): the servo state holds the lag
+        applied = W0 if (actuation is None or servo) else actuation
+        _rate_form(parts, settings, st, applied, time_invariant, p)
+    if settings.offset_free:
+        _target(parts, settings, time_invariant)
     return build_frozen(MPCProblem, **parts)
+
+
+def _rate_limited(pieces: list, actuation: np.ndarray, rate: float, h: float = 5e-3) -> tuple[list, np.ndarray]:
+    """(pieces, actuation at their end): the steers of ``pieces`` as a rate-limited follower starting at
+    ``actuation`` turns them (exact mean over sub-pieces of at most h [s]); the torques as commanded."""
+    steer = np.arange(1, 8, 2)
+    delta = np.asarray(actuation, float)[steer]
+    out = []
+    for span, W in pieces:
+        n = max(1, int(math.ceil(span / h - 1e-9)))
+        for _ in range(n):
+            delta, mean = servo(delta, np.asarray(W, float)[steer], 0.0, rate, span / n)
+            Wm = np.array(W, float)
+            Wm[steer] = mean
+            out.append((span / n, Wm))
+    end = np.array(actuation, float)
+    end[steer] = delta
+    return out, end
+
+
+def _augmented_stages(p, settings, st, stages, time_invariant, servo: bool, zoh):
+    """(stage models with the servo states, the disturbances' held columns per stage (N, n, n_d) or None,
+    the first stage's continuous model), each distinct stage held once."""
+    decisions = st["decisions"]
+    out, cols, memo = [], [], {}
+    for d in stages:
+        hit = memo.get(id(d))
+        if hit is None:
+            lm = with_servo(d.model, settings.steer_time_constant, st["G"], st["w_index"], decisions) if servo \
+                else d.model
+            E_d = disturbance_columns(lm.states, roll_sign_of(p)) if settings.offset_free else None
+            hit = memo[id(d)] = discretize_held(lm, settings.dt, E_d, settings.discretization, zoh)
+        out.append(hit[0])
+        cols.append(hit[1])
+    Bdist = np.stack(cols) if settings.offset_free else None
+    return out, Bdist, out[0].model
+
+
+def _target(parts: dict, settings: MPCSettings, time_invariant: bool) -> None:
+    """The offset-free target (:mod:`vehicle.targets`) as the stages' reference, in place."""
+    from .targets import default_outputs, steady_targets
+    states = parts["states"]
+    names = settings.offset_free_outputs or default_outputs(states)
+    unknown = [o for o in names if o not in states]
+    if unknown:
+        raise SettingsError(f"offset_free_outputs {unknown} are not states of the model {states}")
+    tracked = np.array([states.index(o) for o in names])
+    N, n, m = parts["N"], len(states), len(parts["decisions"])
+    c = _affine_of(parts, time_invariant)
+    rate = parts["info"].get("rate")
+    if rate:        # the increment states within their bounds
+        rows = rate["rows"]
+        bounded = parts["info"]["vehicle_states"] + len(parts["info"].get("servo", {}).get("states", ())) + np.arange(rows.size)
+        lo, hi = rate["increment_lb"], rate["increment_ub"]
+    else:
+        bounded, lo, hi = n + np.arange(m), parts["u_lb"], parts["u_ub"]
+    targets, clipped = steady_targets(parts["A"], parts["B"], c, np.asarray(parts["x_ref"], float), parts["Q"],
+                                      parts["R"], tracked, lo, hi, bounded, time_invariant)
+    parts["info"]["reference"] = parts["x_ref"]
+    parts["info"]["target_clipped"] = clipped
+    parts["x_ref"] = targets
+
+
+def _affine_of(parts: dict, time_invariant: bool) -> np.ndarray:
+    """The stages' affine terms c_j (N, n) of a problem under construction."""
+    if time_invariant:
+        return (parts["Ed"][0] @ parts["W0"] + parts["Dd"][0] + parts["Cphi"][0] * parts["bank"]
+                + np.multiply.outer(parts["kappa"], parts["Ckap"][0]))
+    return (np.einsum("kij,j->ki", parts["Ed"], parts["W0"]) + parts["Dd"] + parts["Cphi"] * parts["bank"]
+            + parts["Ckap"] * parts["kappa"][:, None])
 
 
 def _rate_form(parts: dict, settings: MPCSettings, st: dict, actuation: np.ndarray, time_invariant: bool,
@@ -751,13 +897,19 @@ def _rate_form(parts: dict, settings: MPCSettings, st: dict, actuation: np.ndarr
         # alpha_f = delta - (v_y + l_f r)/u on each front steer: W0's steer plus its increment state
         states, u = parts["states"], parts["info"]["speed"]
         extra, lo_f, hi_f, fnames = [], [], [], []
+        servo = parts["info"].get("servo")
         for j, i in enumerate(rows):
             if decisions[i] not in ("steer_front", "steer_fl", "steer_fr"):
                 continue
             row = np.zeros(n + r)
-            row[states.index("v_y")], row[states.index("r")], row[n + j] = -1.0 / u, -p.l_f / u, 1.0
+            row[states.index("v_y")], row[states.index("r")] = -1.0 / u, -p.l_f / u
+            if servo is not None:          # the servo's angle is what the tire sees
+                row[servo["states"][j]] = 1.0
+                delta0 = 0.0
+            else:                          # W0's steer plus its increment state
+                row[n + j] = 1.0
+                delta0 = W_dec[i]
             extra.append(row)
-            delta0 = W_dec[i]
             lo_f.append(-p.alpha_front_max - delta0)
             hi_f.append(p.alpha_front_max - delta0)
             fnames.append(f"front_slip_{decisions[i].removeprefix('steer_')}")
@@ -774,7 +926,7 @@ def _rate_form(parts: dict, settings: MPCSettings, st: dict, actuation: np.ndarr
     parts.update(states=parts["states"] + tuple(f"increment_{decisions[i]}" for i in rows),
                  constraint_names=parts["constraint_names"] + names,
                  Q=Q2, R=R2, P=P2, u_lb=lo, u_ub=hi, H=H2, h_lb=h_lb, h_ub=h_ub, rho=rho, rho_quadratic=rq)
-    parts["info"]["vehicle_states"] = n
+    parts["info"].setdefault("vehicle_states", n)
     parts["info"]["rate"] = {"rows": rows, "applied": applied, "increment_lb": bound_lo[:r], "increment_ub": bound_hi[:r],
                              "R_increment": R_inc, "R_rate": np.diag(R2)[rows], "rate_max": settings.steer_rate_max}
 

@@ -184,6 +184,9 @@ def parse_scenario(raw: dict, path) -> Scenario:
         if key in vals:
             vals[key] = float(vals[key])
     ctrl = doc.controller.given()
+    if "steer_time_constant" not in ctrl and doc.actuators.steer_time_constant:
+        # the controller knows the servo it drives unless its table says otherwise
+        ctrl["steer_time_constant"] = float(doc.actuators.steer_time_constant)
     try:
         settings = paper_settings(vehicle, **ctrl)
         decisions, _ = decision_map(settings)

@@ -226,7 +226,7 @@ class ControllerTable(Strict):
     variant: Literal["corrected", "paper"] = None
     discretization: Literal["zoh", "euler"] = None
     path_model: bool = None
-    constraints: list[Literal["rear_slip", "yaw_rate", "rollover", "wheel_speed"]] = None
+    constraints: list[Literal["rear_slip", "yaw_rate", "rollover", "wheel_speed", "front_slip"]] = None
     friction_circle: bool = None
     slip_torque_bound: bool = None
     constraint_margin: Annotated[float, Field(ge=0.0, lt=0.5)] = None
@@ -235,7 +235,12 @@ class ControllerTable(Strict):
     steer_rate_max: Annotated[float, Field(gt=0.0, le=100.0)] = None
     steer_rate_weight: Annotated[float, Field(ge=0.0, le=1e12)] = None
     dead_time: Annotated[float, Field(ge=0.0, le=1.0)] = None
+    steer_time_constant: Annotated[float, Field(ge=0.0, le=1.0)] = None
     offset_free: bool = None
+    offset_free_outputs: Annotated[list[Literal["e_y", "y", "r", "e_psi", "v_y"]], Field(min_length=1, max_length=4)] = None
+    disturbance_noise: Annotated[list[Annotated[float, Field(gt=0.0, le=1e3)]], Field(min_length=4, max_length=4)] = None
+    state_noise: Annotated[float, Field(gt=0.0, le=1e3)] = None
+    measurement_noise: Annotated[float, Field(gt=0.0, le=1e3)] = None
 
     def given(self) -> dict:
         """The settings the file gives (tuples for lists)."""

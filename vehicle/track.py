@@ -61,6 +61,10 @@ class Oval:
         seg, _ = self._segment(s)
         return {0: self.bank_front, 1: self.bank_turn, 2: self.bank_back, 3: self.bank_turn}[seg]
 
+    def banks(self) -> tuple:
+        """The banks [rad] along the line: the front straight's, the turns', the back straight's."""
+        return (self.bank_front, self.bank_turn, self.bank_back)
+
     def pose(self, s: float) -> tuple[float, float, float]:
         """(x, y, heading) of the centre line at s."""
         seg, d = self._segment(s)
@@ -177,6 +181,10 @@ class CheckpointPath:
     def bank(self, s: float) -> float:
         """Road bank [rad] (constant along this line)."""
         return self._bank
+
+    def banks(self) -> tuple:
+        """The banks [rad] along the line."""
+        return (self._bank,)
 
     def pose(self, s: float) -> tuple[float, float, float]:
         """(x, y, heading) of the line at arc length s."""

@@ -124,7 +124,8 @@ def test_plant_tire_follows_the_vehicle_file():
     from vehicle.tires import PacejkaTire
     sc = load_scenario("bmw_overtake")
     assert sc.vehicle.tire_model == "pacejka_load"
-    assert isinstance(make_plant(sc, "latstab").tire, PacejkaTire)
+    plant = make_plant(sc, "latstab")
+    assert isinstance(getattr(plant, "inner", plant).tire, PacejkaTire)       # behind the scenario's servo
 
 
 pytest.importorskip("vehiclemodels")

@@ -78,22 +78,29 @@ def test_nmpc_keeps_the_rate_from_the_applied_steer(road):
 
 
 def test_dead_time_starts_the_plan_where_the_held_command_leads(road):
+    """The plan starts from the model's state after the dead time with the command on its way (W0):
+    against the nonlinear plant itself over the 20 ms, read as model states (the straight line's e_y = y,
+    e_psi = psi), to the linearization's error over 20 ms."""
+    from vehicle.models import model_state, model_structure
     p, s, plant = road
     x = plant.state_vector(u=35.0, y=0.2, v_y=0.1, r=0.05)
     W = np.zeros(8)
     W[1] = W[3] = 0.01
     sd = dataclasses.replace(s, dead_time=0.02, steer_rate_max=None)
     prob = build_problem(p, sd, x, W, np.zeros(6))
-    ahead = V.Plant(p, V.make_tire(p)).step(x, W, 0.02)    # an independent fine-step prediction
-    assert np.allclose(prob.info["start_x"], ahead, atol=TOL["dead_time_rk4"])
+    ahead = V.Plant(p, V.make_tire(p), max_step=1e-3).step(x, W, 0.02)    # an independent fine-step prediction
+    struct = model_structure(p, 35.0, path=True)
+    want, now = model_state(p, ahead, struct), model_state(p, x, struct)
+    moved = np.maximum(np.abs(want - now), 1e-6)
+    assert (np.abs(prob.x0 - want) / moved).max() < 0.02       # each state's move over the dead time, to 2 %
     none = build_problem(p, dataclasses.replace(sd, dead_time=0.0), x, W, np.zeros(6))
     assert not np.allclose(prob.x0, none.x0)
 
 
 def test_road_car_at_its_actuator_limits():
-    """Behind a 0.4 rad/s rate limit, 20 ms dead time and 50 ms lag: the rate-aware MPC holds the
-    0.6 g double lane change within 1 m of the line (the unaware one loses it by several metres) and
-    the 0.6 g curve within 0.1 m."""
+    """Behind a 0.4 rad/s rate limit, 20 ms dead time and 50 ms lag: the MPC that knows them holds the
+    0.6 g double lane change within 0.1 m of the line, closer than the one that does not, and the
+    0.6 g curve within 0.05 m."""
     from comparison.closed_loop import run_closed_loop
     from comparison.metrics import trajectory_metrics
     out = {}
@@ -102,10 +109,11 @@ def test_road_car_at_its_actuator_limits():
         df = run_closed_loop(sc, "realtime")
         out[name] = (df.attrs["status"], trajectory_metrics(df, sc))
     status, m = out["bmw_double_lane_change_06g"]
-    assert status == "completed" and m["max_abs_e_y"] < 1.0 and m["not_optimal"] == 0
-    assert out["bmw_double_lane_change_06g_rate_unaware"][1]["max_abs_e_y"] > 3.0
-    status, m = out["bmw_curve_06g"]            # 15 s at 0.6 g behind the same actuators
     assert status == "completed" and m["max_abs_e_y"] < 0.1 and m["not_optimal"] == 0
+    unaware = out["bmw_double_lane_change_06g_rate_unaware"][1]
+    assert unaware["rms_e_y"] > 1.2 * m["rms_e_y"]
+    status, m = out["bmw_curve_06g"]            # 15 s at 0.6 g behind the same actuators
+    assert status == "completed" and m["max_abs_e_y"] < 0.05 and m["not_optimal"] == 0
 
 
 @pytest.mark.parametrize("tie", [True, False])

@@ -66,9 +66,9 @@ def test_a_vehicle_file_from_a_quoted_source_is_valid_toml(monkeypatch):
 
 @pytest.mark.parametrize("value, shown", [("true", "True"), ('"0.02"', "'0.02'")])
 def test_a_plant_option_of_the_wrong_type_is_refused(tmp_path, value, shown):
-    """A boolean is not a time constant (True would pass the range check as 1), nor is a string."""
-    msg = _refusal(tmp_path, "bmw_double_lane_change", "steer_time_constant = 0.02", f"steer_time_constant = {value}")
-    assert msg.endswith(f"field 'plant.steer_time_constant': must be float, got {shown}"), msg
+    """A boolean is not a gain (True would pass the range check as 1), nor is a string."""
+    msg = _refusal(tmp_path, "bmw_double_lane_change", 'vehicle = "bmw_320i"', f'vehicle = "bmw_320i"\nspeed_gain = {value}')
+    assert msg.endswith(f"field 'plant.speed_gain': must be float, got {shown}"), msg
 
 
 def test_a_vehicle_file_without_heights_says_it_gave_none(tmp_path):

@@ -85,20 +85,26 @@ def test_a_plant_tire_given_twice_is_refused_and_once_is_the_plants(tmp_path):
     assert (exc.key, exc.reason) == ("plant.tire", "given twice (also as run.plant_tire)")
 
 
-def test_commonroad_plants_take_a_flat_vhs_road_only(tmp_path):
-    """A CommonRoad plant runs on the shipped flat VHS scenario; an EV, a bank or the oval is refused
-    (each alone)."""
+def test_commonroad_plants_take_a_flat_road_and_a_steer_only(tmp_path):
+    """A CommonRoad plant runs on the shipped flat VHS scenarios and on the 0.6 g curve (an oval without
+    bank); a bank, a banked oval or a controller commanding wheel torques is refused (each alone), the
+    reason named."""
     f = tmp_path / "s.toml"
     assert parse_scenario(_doc("bmw_double_lane_change"), f).plant["kind"] == "commonroad-mb"
+    curve = _doc("bmw_curve_06g")
+    curve["plant"] = {"kind": "commonroad-mb"}
+    assert parse_scenario(curve, f).reference["kind"] == "oval"
     doc = _doc("ev_torque_vectoring_limit")
     doc["plant"] = {"kind": "commonroad-mb"}
+    exc = _refuse(doc, f)
+    assert exc.key == "plant.kind" and "front steer only" in exc.reason and "torque_fl" in exc.reason
     banked = _doc("bmw_double_lane_change")
     banked["run"]["bank"] = 0.1
     oval = _doc("oval_45")
     oval["plant"] = {"kind": "commonroad-std"}
-    for bad in (doc, banked, oval):
+    for bad in (banked, oval):
         exc = _refuse(bad, f)
-        assert exc.key == "plant.kind" and "needs a VHS vehicle on a flat road" in exc.reason
+        assert exc.key == "plant.kind" and "has no road bank: it needs a flat road" in exc.reason
 
 
 def test_actuator_lags_and_the_start_trim_are_the_files(tmp_path):
