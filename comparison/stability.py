@@ -52,6 +52,9 @@ from .plants import make_plant
 
 #: seconds the closed loop runs from the trim before the steady state is refined
 SETTLE = 5.0
+#: a spectral radius above this (and below 1) is reported as marginal: such a mode takes over 10 000
+#: samples to fall to 1/e
+MARGINAL = 1 - 1e-4
 #: largest further dead time the delay margin looks at [s]
 MAX_DELAY = 0.5
 #: relative finite-difference step of the linearization
@@ -195,12 +198,18 @@ class StabilityReport:
                     else f"|l| {d.magnitude:.4f}, real")
             dm = ("-" if math.isnan(c.delay_margin) else f"> {MAX_DELAY * 1e3:.0f} ms" if math.isinf(c.delay_margin)
                   else f"{c.delay_margin * 1e3:.0f} ms")
-            rows.append((c.label, f"{c.kappa:.5g}", f"{c.bank:.4g}", f"{c.spectral_radius:.5f}", mode, dm,
-                         "stable" if c.stable else "UNSTABLE"))
+            verdict = "UNSTABLE" if not c.stable else "marginal" if c.spectral_radius > MARGINAL else "stable"
+            rows.append((c.label, f"{c.kappa:.5g}", f"{c.bank:.4g}", f"{c.spectral_radius:.6f}", mode, dm, verdict))
         widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
         lines = [head] + ["  ".join(r[i].ljust(widths[i]) for i in range(len(r))) for r in rows]
-        lines.append("stable at every condition" if self.stable else
-                     "UNSTABLE: " + ", ".join(c.label for c in self.conditions if not c.stable))
+        marginal = [c.label for c in self.conditions if c.stable and c.spectral_radius > MARGINAL]
+        if not self.stable:
+            lines.append("UNSTABLE: " + ", ".join(c.label for c in self.conditions if not c.stable))
+        elif marginal:
+            lines.append(f"stable, but marginally at {', '.join(marginal)}: a mode within {1 - MARGINAL:g} of the unit "
+                         "circle returns only over hundreds of seconds (latstab stability --modes)")
+        else:
+            lines.append("stable at every condition")
         return "\n".join(lines)
 
 
@@ -388,6 +397,9 @@ def condition_stability(sc, label: str, kappa: float, bank: float, plant=None, c
             best = (z, residual, (xs, Ws, cs))
         if residual <= NEWTON_TOL:
             break
+    if best is None:
+        raise ValueError(f"{sc.name}, {label}: the loop leaves the trim within {EARLY} samples (no steady state "
+                         "near it): the loop cannot be linearized there")
     z, residual, (xs, Ws, cs) = best
     loop.layout(xs, Ws, cs)
     if residual > NEWTON_TOL:

@@ -21,6 +21,12 @@ class CasadiConicBackend:
         self._solver = None
         self._structure = None
 
+    def __getstate__(self):
+        # a copy or pickle builds its solver again at its first solve
+        state = dict(self.__dict__)
+        state.update(_solver=None, _structure=None)
+        return state
+
     def _options(self, st) -> dict:
         base = {"error_on_fail": False, "print_time": False}
         if self.plugin == "osqp":

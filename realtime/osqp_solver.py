@@ -82,6 +82,12 @@ class OSQPSolver:
         self._solver = self._structure = None
         self._hard = self._hard_structure = None
 
+    def __getstate__(self):
+        # a copy or pickle sets its solvers up again at its first solve (OSQP's objects do not copy)
+        state = dict(self.__dict__)
+        state.update(_solver=None, _structure=None, _hard=None, _hard_structure=None)
+        return state
+
     def update_settings(self, hard_max_iter=None, soft_max_iter=None, **settings) -> None:
         """Change OSQP settings for the next solves, live solvers included (``max_iter`` of each
         solver as given by ``hard_max_iter`` / ``soft_max_iter``)."""

@@ -30,7 +30,8 @@ from .records import cached_hash
 from .derived import (check_speed, friction_circle_torque, rollover_coefficients, wheel_loads, wheel_slips,
                       wheel_speed_bounds, yaw_rate_bound)
 from .discretize import METHODS, discretize, discretize_held, propagate
-from .disturbance import DISTURBANCE_NOISE, MEASUREMENT_NOISE, STATE_NOISE, disturbance_columns, roll_sign_of
+from .disturbance import (DISTURBANCE_NOISE, MEASUREMENT_NOISE, POSE, STATE_NOISE, disturbance_columns,
+                          roll_sign_of)
 from .geometry import ACTUATORS, WHEELS
 from .models import (VARIANTS, ACTUATOR_CONFIGS, actuator_matrix, linear_model, model_state, model_structure,
                      operating_point)
@@ -809,8 +810,9 @@ def _target(parts: dict, settings: MPCSettings, time_invariant: bool) -> None:
         lo, hi = rate["increment_lb"], rate["increment_ub"]
     else:
         bounded, lo, hi = n + np.arange(m), parts["u_lb"], parts["u_ub"]
+    pose = np.array([i for i, s in enumerate(states) if s in POSE], dtype=int)
     targets, clipped = steady_targets(parts["A"], parts["B"], c, np.asarray(parts["x_ref"], float), parts["Q"],
-                                      parts["R"], tracked, lo, hi, bounded, time_invariant)
+                                      parts["R"], tracked, lo, hi, bounded, time_invariant, pose)
     parts["info"]["reference"] = parts["x_ref"]
     parts["info"]["target_clipped"] = clipped
     parts["x_ref"] = targets

@@ -17,9 +17,9 @@ deviations from x_s instead of from the reference, so at a closed-loop steady st
 disturbance estimate explains the model's mismatch, the tracked outputs sit on their reference.
 
 Inside the bounds: where a target's input (or, in the rate form, its steer increment) is beyond its
-bound, it is held at the bound and the target is the steady state nearest the reference in Q
-without the tracked-output constraint (the best the actuator allows); ``info["target_clipped"]``
-counts such stages.
+bound, it is held at the bound and the target is the body's steady state under it, the pose (offset
+and heading) at the reference: a line the actuator cannot hold has no steady state, and this is the
+best it allows.  ``info["target_clipped"]`` counts such stages.
 """
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def default_outputs(states: tuple) -> tuple:
 
 
 def steady_targets(A, B, c, x_ref, Q, R, tracked: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                   bounded: np.ndarray, time_invariant: bool) -> tuple[np.ndarray, int]:
+                   bounded: np.ndarray, time_invariant: bool, pose=()) -> tuple[np.ndarray, int]:
     """(targets (N, n), how many stages were held at a bound); see the module card.
 
     Parameters
@@ -52,6 +52,9 @@ def steady_targets(A, B, c, x_ref, Q, R, tracked: np.ndarray, lo: np.ndarray, hi
         Indices of the tracked outputs among the states.
     lo, hi, bounded : arrays
         Bounds of the target's variables v = [x, u]: ``bounded`` indices into v with ``lo <= v <= hi``.
+    pose : int array
+        The pose rows (kinematic integrators): where an input is held at its bound the line may not be
+        holdable at all, and these rows' targets are then the reference's.
     """
     N, n = x_ref.shape
     m = B.shape[2]
@@ -82,7 +85,7 @@ def steady_targets(A, B, c, x_ref, Q, R, tracked: np.ndarray, lo: np.ndarray, hi
     vb = V[:, bounded]
     over = ((vb < lo - 1e-12) | (vb > hi + 1e-12)).any(axis=1)
     for j in np.flatnonzero(over):
-        V[j] = _held_at_bounds(A[j], B[j], c[j], x_ref[j], Hq, Q, V[j], bounded, lo, hi)
+        V[j] = _held_at_bounds(A[j], B[j], c[j], x_ref[j], Hq, Q, V[j], bounded, lo, hi, np.asarray(pose, int))
     return V[:, :n], int(over.sum())
 
 
@@ -93,9 +96,10 @@ def _solve(K, rhs):
         return np.linalg.lstsq(K, rhs, rcond=None)[0]
 
 
-def _held_at_bounds(A, B, c, xr, Hq, Q, v, bounded, lo, hi):
-    """The steady state nearest xr with the variables beyond their bounds held at them (no tracked
-    output constraint)."""
+def _held_at_bounds(A, B, c, xr, Hq, Q, v, bounded, lo, hi, pose):
+    """The steady state of the rows other than the pose's nearest xr, with the variables beyond their
+    bounds held at them and the pose at its reference (no tracked-output constraint): the body's steady
+    response to the bounded input, where the line itself may not be holdable."""
     n, m = A.shape[0], B.shape[1]
     fix = np.zeros(n + m, bool)
     val = np.zeros(n + m)
@@ -103,14 +107,17 @@ def _held_at_bounds(A, B, c, xr, Hq, Q, v, bounded, lo, hi):
     moved = b != v[bounded]
     fix[bounded[moved]] = True
     val[bounded[moved]] = b[moved]
+    fix[pose] = True
+    val[pose] = xr[pose]
     free = np.flatnonzero(~fix)
-    Aeq = np.hstack([np.eye(n) - A, -B])
-    beq = c - Aeq[:, fix] @ val[fix]
+    rows = np.setdiff1d(np.arange(n), pose)
+    Aeq = np.hstack([np.eye(n) - A, -B])[rows]
+    beq = c[rows] - Aeq[:, fix] @ val[fix]
     Af = Aeq[:, free]
     Hf = Hq[np.ix_(free, free)]
     hf = (np.concatenate([Q @ xr, np.zeros(m)]) - Hq[:, fix] @ val[fix])[free]
-    k = free.size
-    K = np.zeros((k + n, k + n))
+    k, r = free.size, rows.size
+    K = np.zeros((k + r, k + r))
     K[:k, :k], K[:k, k:], K[k:, :k] = Hf, Af.T, Af
     sol = _solve(K, np.concatenate([hf, beq])[:, None])[:k, 0]
     out = val.copy()
