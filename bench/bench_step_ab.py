@@ -6,7 +6,9 @@ reported: the first fills caches) and times every ``RealtimeMPC.step()`` call fr
 call is excluded.  Each checkout keeps its own compile cache.
 
     git worktree add ../latstab-before <commit>
-    python bench/bench_step_ab.py ../latstab-before . [--rounds 3]
+    python bench/bench_step_ab.py ../latstab-before . [--rounds 3] [--scenarios NAME ...]
+
+Each checkout reads the scenario files of its own ``data/scenarios`` (their keys may differ).
 """
 import argparse
 import json
@@ -32,6 +34,7 @@ def time_step_calls(names=SCENARIOS) -> dict:
     out = {}
     for name in names:
         sc = load_scenario(name)
+        name = sc.name
         for _ in range(2):
             ctrl = make_controller("realtime", sc)
             mpc, calls = ctrl.mpc, []
@@ -49,13 +52,15 @@ def time_step_calls(names=SCENARIOS) -> dict:
     return out
 
 
-#: a fresh process for one checkout: latstab from argv[1], this script's function from argv[2]
+#: a fresh process for one checkout: latstab from argv[1], this script's function from argv[2], the
+#: scenarios (names in that checkout's data/scenarios) from argv[3:]
 CHILD = """
-import json, sys
+import json, os, sys
 sys.path.insert(0, sys.argv[1])
 sys.path.insert(1, sys.argv[2])
 from bench_step_ab import time_step_calls
-print(json.dumps(time_step_calls()))
+names = [os.path.join(sys.argv[1], "data", "scenarios", n + ".toml") for n in sys.argv[3:]]
+print(json.dumps(time_step_calls(names)))
 """
 
 
@@ -63,13 +68,14 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("roots", nargs=2, help="two checkouts (before, after)")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), help="scenario names (default: %(default)s)")
     args = ap.parse_args()
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     caches = {root: tempfile.mkdtemp(prefix="latstab-ab-") for root in args.roots}
     for r in range(args.rounds):
         for root in args.roots:
             proc = subprocess.run([sys.executable, "-c", CHILD, os.path.abspath(root),
-                                   os.path.dirname(os.path.abspath(__file__))], capture_output=True,
+                                   os.path.dirname(os.path.abspath(__file__)), *args.scenarios], capture_output=True,
                                   text=True, cwd=tempfile.gettempdir(), env={**env, "LATSTAB_CACHE_DIR": caches[root]})
             if proc.returncode:
                 sys.exit(f"{root}: {proc.stderr.strip().splitlines()[-1]}")

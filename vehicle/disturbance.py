@@ -43,6 +43,7 @@ from those commands.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
@@ -72,9 +73,10 @@ def disturbance_names(states: tuple) -> tuple:
     return tuple(out)
 
 
+@lru_cache(maxsize=64)
 def disturbance_columns(states: tuple, roll_sign: float) -> np.ndarray:
     """E_d (n, n_d): each disturbance's column of the continuous model over ``states`` (the model's
-    roll sign ``roll_sign`` turns the ISO roll acceleration into its phi_dot row)."""
+    roll sign ``roll_sign`` turns the ISO roll acceleration into its phi_dot row); read-only."""
     names = disturbance_names(states)
     E = np.zeros((len(states), len(names)))
     for j, name in enumerate(names):
@@ -83,6 +85,7 @@ def disturbance_columns(states: tuple, roll_sign: float) -> np.ndarray:
         else:
             row = next(s for s, (d, _) in ROWS.items() if d == name)
             E[states.index(row), j] = roll_sign if row == "phi_dot" else 1.0
+    E.setflags(write=False)
     return E
 
 
@@ -157,6 +160,7 @@ class StateEstimator:
         self.P = None              # its covariance
         self.servo = None          # the servo angles predicted from the commands (no filter)
         self.names = ()            # the disturbances' names
+        self._layouts = {}         # what the filter takes from the model's states alone, per layout
         self._keep = int(math.ceil(self.settings.dead_time / self.settings.dt - 1e-12)) + 2
 
     # --- what a step reads --------------------------------------------------------------------
@@ -215,27 +219,38 @@ class StateEstimator:
         self.servo = delta
         return delta.copy()
 
+    def _layout(self, states: tuple, servo_measured: bool) -> tuple:
+        """(body and servo rows, pose rows, names, E_d's rows, C, which of them are measured, Q_w, R_v) of
+        a model's states, built once."""
+        key = (states, servo_measured)
+        hit = self._layouts.get(key)
+        if hit is None:
+            s = self.settings
+            keep = np.array([i for i, n in enumerate(states) if n not in POSE], dtype=int)     # body and servo
+            pose = np.array([i for i, n in enumerate(states) if n in POSE], dtype=int)
+            names = disturbance_names(states)
+            Ed = disturbance_columns(states, roll_sign_of(self.p))[keep]
+            nb, nd = keep.size, len(names)
+            measured = np.array([j for j, i in enumerate(keep) if servo_measured or not states[i].startswith("servo_")],
+                                dtype=int)
+            C = np.zeros((measured.size, nb + nd))
+            C[np.arange(measured.size), measured] = 1.0
+            noise = noise_of(names, s.disturbance_noise)
+            Qw = np.diag(np.concatenate([np.full(nb, s.state_noise ** 2), noise ** 2]))
+            Rv = np.eye(measured.size) * s.measurement_noise ** 2
+            hit = self._layouts[key] = (keep, pose, names, Ed, C, measured, Qw, Rv)
+        return hit
+
     def _filter(self, lm, x, servo, bank, kappa, servo_measured, zoh):
         s = self.settings
-        states = lm.states
-        keep = np.array([i for i, n in enumerate(states) if n not in POSE], dtype=int)     # body and servo
-        pose = np.array([i for i, n in enumerate(states) if n in POSE], dtype=int)
-        names = disturbance_names(states)
-        Ed = disturbance_columns(states, roll_sign_of(self.p))[keep]
+        keep, pose, names, Ed, C, measured, Qw, Rv = self._layout(lm.states, servo_measured)
         nb, nd = keep.size, len(names)
-        A = lm.A[np.ix_(keep, keep)]
         const = (lm.D + lm.C_phi * bank + lm.C_kappa * kappa)[keep]
         if pose.size:
             const = const + lm.A[np.ix_(keep, pose)] @ x[pose]     # the pose's pull on the body (0 in these models)
         Az = np.zeros((nb + nd, nb + nd))
-        Az[:nb, :nb], Az[:nb, nb:] = A, Ed
-        measured = np.array([j for j, i in enumerate(keep) if servo_measured or i not in servo], dtype=int)
-        C = np.zeros((measured.size, nb + nd))
-        C[np.arange(measured.size), measured] = 1.0
+        Az[:nb, :nb], Az[:nb, nb:] = lm.A[np.ix_(keep, keep)], Ed
         y = x[keep][measured]
-        noise = noise_of(names, s.disturbance_noise)
-        Qw = np.diag(np.concatenate([np.full(nb, s.state_noise ** 2), noise ** 2]))
-        Rv = np.eye(measured.size) * s.measurement_noise ** 2
         if self.z is None or self.z.size != nb + nd:
             F = hold(Az, np.zeros((nb + nd, 0)), s.dt, "zoh", zoh)[0]
             check_detectable(F, C)

@@ -709,13 +709,11 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     Q, R, P = st["Q"], st["R"], st["P"]
     H = st["H"]
     if n_all > n:               # the servo states: no weight, no constraint, their reference follows the target
-        extra = n_all - n
-        Q = np.pad(Q, ((0, extra), (0, extra)))
-        P = None if P is None else np.pad(P, ((0, extra), (0, extra)))
-        H = np.pad(H, ((0, 0), (0, extra)))
-        x_ref = np.pad(x_ref, ((0, 0), (0, extra)))
-        if servo:
-            x_ref[:, n:] = W0[st["w_index"][servo_rows(decisions)]]
+        Q, P, H = _padded(Q, n_all), None if P is None else _padded(P, n_all), _padded_columns(H, n_all)
+        wide = np.empty((N, n_all))
+        wide[:, :n] = x_ref
+        wide[:, n:] = W0[st["w_index"][servo_rows(decisions)]] if servo else 0.0
+        x_ref = wide
     if P is None:
         P = solve_discrete_are(stages[0].Ad, stages[0].Bd @ G, Q, R)
     # input bounds on increments (paper eq. input constraints, MODEL_NOTES 4), about W0
@@ -754,6 +752,20 @@ def build_problem(p: VehicleParams, settings: MPCSettings, plant_x: np.ndarray, 
     if settings.offset_free:
         _target(parts, settings, time_invariant)
     return build_frozen(MPCProblem, **parts)
+
+
+def _padded(M: np.ndarray, n: int) -> np.ndarray:
+    """M (k, k) in the top left corner of zeros (n, n)."""
+    out = np.zeros((n, n))
+    out[:M.shape[0], :M.shape[1]] = M
+    return out
+
+
+def _padded_columns(M: np.ndarray, n: int) -> np.ndarray:
+    """M (c, k) with zero columns to n."""
+    out = np.zeros((M.shape[0], n))
+    out[:, :M.shape[1]] = M
+    return out
 
 
 def _rate_limited(pieces: list, actuation: np.ndarray, rate: float, h: float = 5e-3) -> tuple[list, np.ndarray]:
