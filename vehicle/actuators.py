@@ -17,8 +17,9 @@ case) and :class:`ActuatedPlant`, which puts them in front of any plant of the i
 The servo is integrated exactly over substeps of at most ``max_step`` [s], the inner plant stepped
 with the actuator's mean over each substep.  The state is the inner plant's, then the 8 actuator
 positions, then the delay line: the commands still on their way (``ceil(T_d/dt)`` of them).
-``measure`` adds ``actuation`` (the 8 positions: what the wheels do now, ACTUATORS order), which
-a rate-aware controller reads to plan its first steer rate from the steer actually applied.
+``measure`` adds ``actuation`` (the 8 positions: what the wheels do now, ACTUATORS order; an inner
+plant's own where it reports one, as CommonRoad's servo does), which a controller with a servo model
+reads as the servo's angle (a rate-aware one without it plans its first steer rate from it).
 """
 from __future__ import annotations
 

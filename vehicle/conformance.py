@@ -378,12 +378,8 @@ def _judge(p, u, delta, run, parts, repeat, torque) -> list:
     if has_roll:
         m_s, h_s = p.m_s, p.h_s
         est = {side: m_s * h_s * a_y[side] / (p.k_phi - m_s * GRAVITY * h_s) for side in ("left", "right")}
-        got = {"left": float(np.mean(phi[L])), "right": float(np.mean(phi[R]))}
-        ratios = [got[s] / est[s] for s in ("left", "right")]
-        ok = all(BAND_STEADY[0] <= q <= BAND_STEADY[1] for q in ratios)
-        checks.append(Check("roll sign", "pass" if ok else "FAIL", min(ratios), f"in {BAND_STEADY} of the estimate", "",
-                            "a left turn rolls the body right side down (phi > 0), by about m_s h_s a_y / k'",
-                            f"phi left {got['left']:.4g} rad (estimate {est['left']:.4g}), right {got['right']:.4g} rad"))
+        checks.append(_against_estimate("roll sign", phi, est, L, R, "phi", " rad",
+                                        "a left turn rolls the body right side down (phi > 0), by about m_s h_s a_y / k'"))
     else:
         checks.append(Check("roll sign", "n/a", math.nan, "-", "", "a left turn rolls the body positive",
                             "no roll: phi = 0 throughout"))
@@ -392,12 +388,8 @@ def _judge(p, u, delta, run, parts, repeat, torque) -> list:
     if ri is not None and np.isfinite(ri[L]).all() and np.isfinite(ri[R]).all():
         t = 0.5 * (p.t_f + p.t_r)
         est = {s: 2 * a_y[s] * p.h_cg / (GRAVITY * t) for s in ("left", "right")}
-        got = {"left": float(np.mean(ri[L])), "right": float(np.mean(ri[R]))}
-        ratios = [got[s] / est[s] for s in ("left", "right")]
-        ok = all(BAND_STEADY[0] <= q <= BAND_STEADY[1] for q in ratios)
-        checks.append(Check("RI", "pass" if ok else "FAIL", min(ratios), f"in {BAND_STEADY} of the estimate", "",
-                            "RI = (F_z,right - F_z,left)/(m g): positive in a left turn, about 2 a_y h_cg/(g t)",
-                            f"RI left {got['left']:.4g} (estimate {est['left']:.4g}), right {got['right']:.4g}"))
+        checks.append(_against_estimate("RI", ri, est, L, R, "RI", "",
+                                        "RI = (F_z,right - F_z,left)/(m g): positive in a left turn, about 2 a_y h_cg/(g t)"))
     else:
         checks.append(Check("RI", "n/a", math.nan, "-", "", "RI of the turn's sign", "RI missing (NaN)"))
     # 7. wheel order
@@ -446,6 +438,15 @@ def _judge(p, u, delta, run, parts, repeat, torque) -> list:
     checks.append(Check("reproducible", "pass" if ok else "FAIL", val, f"<= {TOL_REPEAT:g}", "",
                         "reset and the same commands give the same states"))
     return checks
+
+
+def _against_estimate(name, series, est, L, R, label, unit, what) -> Check:
+    """A steady value of each turn against its estimate from the vehicle file: of its sign, within BAND_STEADY."""
+    got = {"left": float(np.mean(series[L])), "right": float(np.mean(series[R]))}
+    ratios = [got[s] / est[s] for s in ("left", "right")]
+    ok = all(BAND_STEADY[0] <= q <= BAND_STEADY[1] for q in ratios)
+    return Check(name, "pass" if ok else "FAIL", min(ratios), f"in {BAND_STEADY} of the estimate", "", what,
+                 f"{label} left {got['left']:.4g}{unit} (estimate {est['left']:.4g}), right {got['right']:.4g}{unit}")
 
 
 def _worst(dev, what) -> str:

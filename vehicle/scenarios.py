@@ -12,7 +12,8 @@ A scenario file in ``data/scenarios`` has top-level ``name``, ``description``,
   file's ``tire_model``, the law the controller linearizes), ``hold_speed``
   (true: an ideal speed controller holds u, the paper's assumption);
 * ``[controller]``: any :class:`vehicle.problem.MPCSettings` field (the rest
-  are the paper's, :func:`vehicle.problem.paper_settings`);
+  are the paper's, :func:`vehicle.problem.paper_settings`); without
+  ``steer_time_constant`` the controller models the ``[actuators]`` servo lag;
 * ``[reference]``: ``kind = "checkpoints"`` with ``checkpoints = [[x, y], ...]``
   [m] (Dallara overtake) and optional ``path``: ``"smooth"`` (default with
   the path-tracking model: the C2 line through the checkpoints of
@@ -31,7 +32,8 @@ A scenario file in ``data/scenarios`` has top-level ``name``, ``description``,
   ``tire``, the same as ``run.plant_tire``), ``"commonroad-mb"``, ``"commonroad-std"``
   or ``"commonroad-st"`` (:mod:`vehicle.commonroad_plant`, with ``vehicle``,
   ``steer_time_constant`` [s], ``steering_rate_max`` [rad/s], ``speed_gain`` [1/s],
-  ``settle_time`` [s]), or a user's plant as ``"module:attr"`` with an ``options``
+  ``settle_time`` [s]; a flat road only, every bank 0, and a controller that steers the
+  front wheels only), or a user's plant as ``"module:attr"`` with an ``options``
   table passed to it as keyword arguments;
 * ``[actuators]``: ``steer_time_constant`` [s], ``steer_rate_max`` [rad/s], ``steer_dead_time``
   [s], ``torque_time_constant`` [s] in front of the plant (:mod:`vehicle.actuators`; default ideal);

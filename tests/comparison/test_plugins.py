@@ -3,6 +3,7 @@ regress and sweep; divergence ends a run; missing metrics stay missing; CommonRo
 import math
 import textwrap
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -143,3 +144,24 @@ def test_commonroad_closed_loops_complete(scenario, plant):
     assert len(cps) == len(sc.reference["checkpoints"]) and max(abs(v) for v in cps) < 0.05
     assert m["max_abs_e_y"] < 0.1
     assert math.isnan(m["max_abs_RI"]) == (plant == "commonroad-std")
+    # the plant's servo angle comes back as what the wheels do, lagging the command
+    assert "applied_steer_fl" in df and not np.allclose(df.applied_steer_fl, df.steer_fl)
+    if plant == "commonroad-mb":
+        # the kinematic identity dy/dt = u sin(psi) + v_y cos(psi) at the closed loop's 50 ms sampling
+        # (trapezoid): v_y is the point the position moves with (it was 0.122 m/s with the unsprung blend)
+        x, y, psi, u, v = (df[c].to_numpy() for c in ("x", "y", "psi", "u", "v_y"))
+        wx, wy = u * np.cos(psi) - v * np.sin(psi), u * np.sin(psi) + v * np.cos(psi)
+        ex = np.diff(x) / sc.dt - 0.5 * (wx[1:] + wx[:-1])
+        ey = np.diff(y) / sc.dt - 0.5 * (wy[1:] + wy[:-1])
+        lateral = -np.sin(psi[:-1]) * ex + np.cos(psi[:-1]) * ey
+        assert np.abs(lateral).max() <= 0.01
+
+
+def test_a_commonroad_plant_runs_the_flat_curve_and_refuses_wheel_torques():
+    curve = load_scenario("bmw_curve_06g")
+    df = run_closed_loop(curve, "realtime", plant="commonroad-std", steps=120)
+    assert df.attrs["status"] == "completed" and df.e_y.abs().max() < 0.1
+    with pytest.raises(ValueError, match="cannot apply torque_fl, torque_fr, torque_rl, torque_rr"):
+        run_closed_loop(load_scenario("ev_torque_vectoring"), "realtime", plant="commonroad-mb", steps=2)
+    with pytest.raises(ValueError, match="no road bank"):
+        run_closed_loop(load_scenario("oval_30"), "realtime", plant="commonroad-st", steps=2)

@@ -147,6 +147,26 @@ def test_wheels_swapped_on_the_ev_fails_the_wheel_order_by_loads_speeds_and_torq
     assert "load" in detail and "faster" in detail
 
 
+class SpeedHigh(Wrapper):
+    """u reported 1 % high (a wheel radius off in a speed estimate)."""
+
+    def measure(self, x):
+        out = self.inner.measure(x)
+        out["u"] *= 1.01
+        return out
+
+
+def test_a_wrong_speed_fails_position_kinematics_along_the_car_not_across():
+    """The residual is split into the car's frame: a speed 1 % high (0.2 m/s at 20 m/s) is all
+    longitudinal, through turns of up to 1.6 rad of heading."""
+    report = plant_conformance(SpeedHigh(BMW), BMW)
+    assert report.failed() == ["position kinematics"], report.table()
+    detail = report.check("position kinematics").detail
+    lateral = float(detail.split("lateral ")[1].split(" m/s")[0])
+    longitudinal = float(detail.split("longitudinal ")[1].split(" m/s")[0])
+    assert longitudinal == pytest.approx(0.2, rel=0.05) and lateral < 1e-3
+
+
 def test_the_delayed_v_y_is_named_as_a_delay():
     report = plant_conformance(DelayedVy(BMW), BMW)
     assert "delayed by 50 ms" in report.check("position kinematics").detail
