@@ -509,17 +509,22 @@ def _force_check(p, run, alpha_kin, u, r, L, R) -> Check:
         return Check("lateral forces", "n/a", math.nan, "-", "", what, "lateral forces missing")
     F = np.column_stack(rep)
     steer = run["applied_steer"]
-    worst, sign_bad = 0.0, 0
+    worst, sign_bad, ratios = 0.0, 0, []
     for s in (L, R):
         idx = np.arange(F.shape[0])[s]
         total = (F[idx] * np.cos(steer[idx])).sum(axis=1)
         need = p.m * u[idx] * r[idx]
-        worst = max(worst, float(np.abs(total.mean() / need.mean() - 1)))
+        ratios.append(float(total.mean() / need.mean()))
+        worst = max(worst, abs(ratios[-1] - 1))
         big = np.abs(alpha_kin[idx]) > 2e-3
         sign_bad += int(np.sum((np.sign(F[idx]) != np.sign(alpha_kin[idx])) & big))
     ok = worst <= TOL_FORCE and sign_bad == 0
-    return Check("lateral forces", "pass" if ok else "FAIL", worst, f"<= {TOL_FORCE}, signs all right", "", what,
-                 f"sum against m u r off by {worst:.3g}; {sign_bad} wheel-samples of the wrong sign")
+    detail = f"sum against m u r off by {worst:.3g}; {sign_bad} wheel-samples of the wrong sign"
+    ratio = ratios[0]
+    for factor, unit in ((1e-3, "kN, not N"), (1e3, "mN, not N")):
+        if abs(ratio / factor - 1) < 0.1:
+            detail += f"; the sum is {ratio:.3g} of m u r: in {unit}?"
+    return Check("lateral forces", "pass" if ok else "FAIL", worst, f"<= {TOL_FORCE}, signs all right", "", what, detail)
 
 
 def _gain_check(p, u, delta, run, r_kin, L, R) -> Check:

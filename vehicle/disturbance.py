@@ -111,6 +111,8 @@ def command_pieces(history: list, dead_time: float, dt: float, t_from: float, t_
         end = min(t_to, (j + 1) * dt + dead_time)
         if j >= 0:
             raise ValueError("the command of this step is not known yet")
+        if not end > t:
+            raise ValueError(f"no progress over the commands at t = {t!r} s (dt {dt!r}, dead time {dead_time!r})")
         out.append((end - t, history[max(j, -len(history))]))
         t = end
     return out
