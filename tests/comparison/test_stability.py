@@ -128,7 +128,7 @@ def test_shipped_scenarios_are_certified(name):
 
 #: shipped scenarios without a steady state to certify, and why (the check says so itself: tested)
 NO_STEADY_STATE = {
-    "ev_torque_vectoring_limit": "at the rear-slip bound the loop keeps a 0.2 Hz cycle of +-0.008 rad/s in r",
+    "ev_torque_vectoring_limit": "at the rear-slip bound r swings at 0.2 Hz while the torques' split drifts for 40 s",
     "oval_60": "the paper's tires cannot hold the turn at 60 m/s: the car leaves the line",
 }
 
