@@ -179,11 +179,21 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also keep every run's trajectory under OUT/_trajectories/<run_id>.parquet")
     sw.set_defaults(handler="comparison.sweep")
 
-    sr = sub.add_parser("sweep-report", help="summary tables and plots of a sweep's results",
-                        description="Tables of success and worst metrics per swept parameter, a lateral-error "
-                                    "plot and a success map, from a sweep's Parquet rows.")
+    sr = sub.add_parser(
+        "sweep-report", help="what a sweep says: outcomes per parameter, where the margins break, one HTML page",
+        description="Read a sweep's rows (also while it runs) and print, per swept parameter (a grid's values, or "
+                    "a continuous parameter's quantile bins), the runs, completed / diverged / error counts, the "
+                    "share within margins with its 95 %% Wilson interval and the worst and median metrics; the "
+                    "parameters ranked by how much the share moves; the boundary of the margins over the two that "
+                    "matter most (logistic fit, with its interval).  Writes a self-contained HTML page with the "
+                    "plots (PNG) and tables (CSV) beside it.")
     sr.add_argument("results", help="the sweep's output folder")
-    sr.add_argument("--out-dir", default="out/sweep", help="folder for the plots")
+    sr.add_argument("--out", default=None, metavar="FILE.html",
+                    help="the page to write; its PNG and CSV files go beside it (default: <results>_report/report.html "
+                         "next to the results folder)")
+    sr.add_argument("--out-dir", default=None, metavar="DIR", help="or the folder to write report.html and the rest into")
+    sr.add_argument("--bins", type=V.integer(2, 20), default=5,
+                    help="quantile bins of a continuous parameter (one with more than 10 values), 2..20 (default 5)")
     sr.set_defaults(handler="comparison.sweep_report")
 
     ru = sub.add_parser("run", help="one controller through one scenario on the nonlinear plant",

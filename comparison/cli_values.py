@@ -17,7 +17,12 @@ from vehicle.schemas import MAX_STEPS, suggest
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse with its errors on one line: ``latstab run: error: argument --steps: ...``."""
+    """argparse with its errors on one line: ``latstab run: error: argument --steps: ...``; no option is
+    taken from an abbreviation (``--out`` is not ``--out-dir``)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message}\n")

@@ -56,6 +56,9 @@ from vehicle.schemas import MAX_STEPS, suggest
 from .names import START_METHODS
 
 TIMING_PREFIX = "timing_"
+#: the sweep's own record in its results folder: its name, file, run count, versions and start (the
+#: leading _ keeps it out of the rows)
+MANIFEST = "_sweep.json"
 _KEY_KINDS = ("run", "controller", "model_error")
 
 
@@ -385,6 +388,26 @@ def execute_run(params: dict, with_trajectory: bool = False):
     return row
 
 
+def write_manifest(out: Path, spec: dict) -> None:
+    """The sweep's record (``MANIFEST``) in its folder: name, file text, runs, versions, this start."""
+    import datetime
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+    versions = {"python": platform.python_version()}
+    for name in ("latstab", "numpy", "osqp", "casadi", "pyomo", "dask"):
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            pass
+    path = spec.get("path")
+    text = Path(path).read_text() if path and Path(path).is_file() else ""
+    record = {"name": spec.get("name", ""), "path": str(path or ""), "file_text": text, "runs": len(spec["runs"]),
+              "versions": versions, "started": datetime.datetime.now().isoformat(timespec="seconds")}
+    tmp = out / f".{MANIFEST}.tmp"
+    tmp.write_text(json.dumps(record, indent=1))
+    os.replace(tmp, out / MANIFEST)
+
+
 def done_ids(out: Path) -> set[str]:
     """Run ids already written to the output dataset."""
     if not out.exists():
@@ -501,6 +524,7 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
     out = Path(out)
     from .cli_values import output_dir
     output_dir(out, "--out")
+    write_manifest(out, spec)
     schema = row_schema(spec)
     done = done_ids(out)
     todo = [r for r in spec["runs"] if r["run_id"] not in done]
