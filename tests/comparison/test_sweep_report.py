@@ -139,3 +139,16 @@ def test_the_page_goes_where_it_is_told(random_sweep, tmp_path, capsys):
         with pytest.raises(SystemExit) as exc:
             main(argv)
         assert exc.value.code == 2 and "unrecognized arguments" in capsys.readouterr().err
+
+
+def test_parts_of_differing_types_are_read_together(tmp_path):
+    """Parts written without the sweep's one schema (an error row's metric all null) still read as one
+    frame, their types promoted."""
+    out = tmp_path / "mixed"
+    write_row(out, fake_run(1, 40.0, 0.9, 1.0))
+    bad = fake_run(97, 50.0, 0.9, 1.0)
+    bad.update(within_margins=None, max_abs_e_y=None)
+    write_row(out, bad)
+    df = read_rows(out)
+    assert len(df) == 2 and df.max_abs_e_y.isna().tolist() == [False, True]
+    assert outcomes(df).tolist() == ["within margins", "error"]
