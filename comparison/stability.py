@@ -470,8 +470,7 @@ def _delay_margin(scl, plant, plant_params, ctrl_eq, xp_eq, W_eq, plant_obj, use
         p2 = make_plant(sc2, plant, plant_params)
         if not isinstance(p2, ActuatedPlant):
             p2 = ActuatedPlant(p2, act, sc2.dt)
-        x2 = np.concatenate([xp_eq[:n_in], positions, np.tile(W_eq, p2.n_delay)])
-        p2._n_inner = n_in
+        x2 = p2.compose(xp_eq[:n_in], positions, W_eq)
         loop = _Loop(sc2, p2, ctrl_eq, uses_pose)
         loop.layout(x2, W_eq, ctrl_eq)
         z = loop.reduce(x2, W_eq, ctrl_eq)

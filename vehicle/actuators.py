@@ -128,6 +128,13 @@ class ActuatedPlant:
         W[_TORQUE] = start.torque
         return np.concatenate([x, W, np.tile(W, self.n_delay)])
 
+    def compose(self, inner_state, positions, pending) -> np.ndarray:
+        """A state of this plant from the inner plant's state, the 8 actuator positions and the command
+        every slot of the delay line holds (``pending``, 8 values)."""
+        x = np.asarray(inner_state, float)
+        self._n_inner = x.size
+        return np.concatenate([x, np.asarray(positions, float), np.tile(np.asarray(pending, float), self.n_delay)])
+
     def _split(self, state):
         state = np.asarray(state, float)
         n = self._n_inner

@@ -25,7 +25,7 @@ from comparison.controllers import ControlStep
 from realtime.backends import make_backend
 from realtime.qp import build_qp, stabilizing_gain
 from vehicle.plant import Environment, Plant, plant_states
-from vehicle.problem import _repeat, build_problem, clip_command
+from vehicle.problem import build_problem, clip_command
 from vehicle.tires import make_tire
 
 DISTURBANCE_VARIANCE = (0.02**2, 0.004**2)
@@ -104,7 +104,7 @@ class LegacyOffsetFree:
         full = np.zeros((prob.n, 2))
         full[:n] = Bd
         shift = full @ self.d
-        prob = dataclasses.replace(prob, Dd=_repeat(np.asarray(prob.Dd)[0] + shift, prob.N))
+        prob = dataclasses.replace(prob, Dd=np.broadcast_to(np.asarray(prob.Dd)[0] + shift, (prob.N, prob.n)))
         if self.K is None:
             self.K = stabilizing_gain(prob)
         sol = self.chain.solve(build_qp(prob, K=self.K), warm=lambda: (None, None))
