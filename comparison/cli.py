@@ -183,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
         "sweep-report", help="what a sweep says: outcomes per parameter, where the margins break, one HTML page",
         description="Read a sweep's rows (also while it runs) and print, per swept parameter (a grid's values, or "
                     "a continuous parameter's quantile bins), the runs, completed / diverged / error counts, the "
-                    "share within margins with its 95 %% Wilson interval and the worst and median metrics; the "
+                    "share within margins with its 95 % Wilson interval and the worst and median metrics; the "
                     "parameters ranked by how much the share moves; the boundary of the margins over the two that "
                     "matter most (logistic fit, with its interval).  Writes a self-contained HTML page with the "
                     "plots (PNG) and tables (CSV) beside it.")

@@ -389,7 +389,8 @@ def execute_run(params: dict, with_trajectory: bool = False):
 
 
 def write_manifest(out: Path, spec: dict) -> None:
-    """The sweep's record (``MANIFEST``) in its folder: name, file text, runs, versions, this start."""
+    """The sweep's record in its folder's ``MANIFEST``, beside those of other sweeps that wrote there: name,
+    file text, runs, versions, this start."""
     import datetime
     import platform
     from importlib.metadata import PackageNotFoundError, version
@@ -403,8 +404,13 @@ def write_manifest(out: Path, spec: dict) -> None:
     text = Path(path).read_text() if path and Path(path).is_file() else ""
     record = {"name": spec.get("name", ""), "path": str(path or ""), "file_text": text, "runs": len(spec["runs"]),
               "versions": versions, "started": datetime.datetime.now().isoformat(timespec="seconds")}
+    try:           # every sweep that wrote into the folder keeps its record; a rerun of one replaces its own
+        sweeps = list(json.loads((out / MANIFEST).read_text()).get("sweeps", []))
+    except (OSError, ValueError, AttributeError):
+        sweeps = []
+    sweeps = [s for s in sweeps if (s.get("name"), s.get("file_text")) != (record["name"], text)] + [record]
     tmp = out / f".{MANIFEST}.tmp"
-    tmp.write_text(json.dumps(record, indent=1))
+    tmp.write_text(json.dumps({"sweeps": sweeps}, indent=1))
     os.replace(tmp, out / MANIFEST)
 
 

@@ -24,9 +24,11 @@ ones) and reports:
   margins over the first parameter's bins with its intervals; the success map.
 
 ``latstab sweep-report DIR [--out FILE.html] [--bins K]`` prints the tables (a few rows per parameter,
-under 80 lines for a 1000-run random design), and writes the page FILE.html (self-contained: tables,
-plots, the sweep's file and the versions it ran with) with the plots as PNG and the tables as CSV
-beside it, by default in ``DIR_report/`` next to the results.
+under 80 lines for a 1000-run random design; the printed ones give the worst of two main metrics, the
+CSV and the page every metric's worst and median), and writes the page FILE.html (self-contained:
+tables, plots, the file of each sweep that wrote into the folder and the versions it ran with) with
+the plots as PNG and the tables as CSV beside it, named after the page (``FILE_outcomes.png``,
+``FILE_by_<parameter>.csv``), by default ``DIR_report/report.html`` next to the results.
 """
 from __future__ import annotations
 
@@ -89,7 +91,10 @@ def read_rows(results) -> pd.DataFrame:
     if new:
         frames.append(_read_parts([str(folder / f) for f in new]))
     df = pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
-    df = df.sort_values("run_id", kind="stable").reset_index(drop=True) if "run_id" in df else df
+    missing = [c for c in ("run_id", "status") if c not in df]
+    if missing:
+        raise ValueError(f"{folder}: its Parquet rows are not a sweep's (no column {', '.join(missing)})")
+    df = df.sort_values("run_id", kind="stable").reset_index(drop=True)
     if new:
         _write_cache(df, cache, files)
     return df
@@ -122,13 +127,14 @@ def _write_cache(df: pd.DataFrame, cache: Path, files: list) -> None:
         pass
 
 
-def read_manifest(results) -> dict:
-    """The sweep's own record (``_sweep.json``: its file, the versions, when it started), or {}."""
+def read_manifest(results) -> list:
+    """The records of the sweeps that wrote into the folder (``_sweep.json``: each one's name, file,
+    versions and last start), or []."""
     path = Path(results) / MANIFEST
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
+        return list(json.loads(path.read_text()).get("sweeps", []))
+    except (OSError, ValueError, AttributeError):
+        return []
 
 
 # --- outcomes, parameters, bins ----------------------------------------------------------------------
@@ -205,6 +211,7 @@ def summary(df: pd.DataFrame, p: Parameter, bins: int = BINS, metrics=METRICS) -
         t["within %"] = 100 * counts["within margins"] / finished
     lo, hi = wilson(counts["within margins"], finished)
     t["95 % interval"] = [f"{100 * a:.0f}-{100 * b:.0f}" if np.isfinite(a) else "-" for a, b in zip(lo, hi)]
+    t["within lo %"], t["within hi %"] = 100 * lo, 100 * hi
     done = df[oc.isin(("within margins", "outside margins", "diverged"))]
     g = done.groupby(key[done.index], observed=False)
     for m in metrics:
@@ -226,18 +233,28 @@ def _label(v) -> str:
 
 def importance(df: pd.DataFrame, params: list[Parameter], bins: int = BINS) -> pd.DataFrame:
     """The parameters ranked by the spread (max - min) of the share within margins over their values or
-    bins (bins with fewer than 5 finished runs left out)."""
+    bins (bins with fewer than 5 finished runs left out); ties (an all-success sweep gives every one 0)
+    broken by the relative spread of the median of the main metric (max |e_y|, else the yaw error)."""
     oc = outcomes(df)
     fin = oc.isin(("within margins", "outside margins", "diverged"))
+    metric = next((m for m in ("max_abs_e_y", "max_abs_yaw_error") if m in df and df[m].notna().any()), None)
     rows = []
     for p in params:
         key = binned(df, p, bins)[fin]
         g = (oc[fin] == "within margins").groupby(key, observed=True)
         share = g.mean()[g.size() >= 5]
-        rows.append({"parameter": p.name, "kind": p.kind, "values": p.levels,
-                     "share spread %": 100 * float(share.max() - share.min()) if len(share) > 1 else 0.0})
+        row = {"parameter": p.name, "kind": p.kind, "values": p.levels,
+               "share spread %": 100 * float(share.max() - share.min()) if len(share) > 1 else 0.0}
+        if metric:
+            med = df.loc[fin, metric].groupby(key, observed=True).median()
+            scale = float(np.nanmedian(np.abs(df.loc[fin, metric]))) or 1.0
+            row[f"{metric} median spread %"] = 100 * float(med.max() - med.min()) / scale if len(med) > 1 else 0.0
+        rows.append(row)
     out = pd.DataFrame(rows)
-    return out.sort_values("share spread %", ascending=False, kind="stable").set_index("parameter") if rows else out
+    if not rows:
+        return out
+    keys = [c for c in out.columns if c.endswith("spread %")]
+    return out.sort_values(keys, ascending=False, kind="stable").set_index("parameter")
 
 
 # --- where it breaks ---------------------------------------------------------------------------------
@@ -255,12 +272,14 @@ class Boundary:
     y_mid_interval: tuple
     x_mid: float
     x_drop: tuple | None
+    above: bool = True
 
     def describe(self) -> str:
         lo, hi = self.y_mid_interval
-        out = (f"margins hold where {self.y} is on the success side of {self.y} = {self.y_mid:.4g} "
-               f"{self.slope:+.4g} ({self.x} - {self.x_mid:.4g}) (logistic fit, p = 0.5; at {self.x} = "
-               f"{self.x_mid:.4g} the boundary's 95 % interval is {self.y} in {lo:.4g}..{hi:.4g})")
+        side = "above" if self.above else "below"
+        out = (f"margins hold {side} the line {self.y} = {self.y_mid:.4g} {self.slope:+.4g} ({self.x} - "
+               f"{self.x_mid:.4g}) (logistic fit, p = 0.5; at {self.x} = {self.x_mid:.4g} the line's 95 % interval "
+               f"is {self.y} in {lo:.4g}..{hi:.4g})")
         if self.x_drop is not None:
             out += (f"; over {self.x} alone the share within margins first falls below 50 % in the bin "
                     f"{self.x_drop[0]:.4g}-{self.x_drop[1]:.4g}")
@@ -270,7 +289,7 @@ class Boundary:
         return self.y_mid + self.slope * (np.asarray(x, float) - self.x_mid)
 
 
-def logistic_fit(X: np.ndarray, s: np.ndarray, l2: float = 1e-2) -> tuple[np.ndarray, np.ndarray]:
+def logistic_fit(X: np.ndarray, s: np.ndarray, l2: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
     """(coefficients [b0, b1, ...], their covariance) of P(s = 1) = 1/(1 + exp(-(b0 + X b))) by Newton's
     method with a small L2 penalty on b (not b0); X standardized by the caller."""
     n, k = X.shape
@@ -319,7 +338,7 @@ def boundary(df: pd.DataFrame, x: str, y: str, bins: int = BINS) -> Boundary | N
             drop = (float(k.left), float(k.right)) if isinstance(k, pd.Interval) else (float(k), float(k))
             break
     return Boundary(x=x, y=y, coef=b, slope=slope, y_mid=y_mid, y_mid_interval=(y_mid - half, y_mid + half),
-                    x_mid=x_mid, x_drop=drop)
+                    x_mid=x_mid, x_drop=drop, above=bool(b[2] > 0))
 
 
 # --- plots -------------------------------------------------------------------------------------------
@@ -366,7 +385,7 @@ def figures(df: pd.DataFrame, ranked: list[str], bins: int = BINS, found: Bounda
     ax.errorbar(pos, share, yerr=err, fmt="o-", capsize=3, color="#2a9d3a")
     ax.set_xticks(pos, list(t.index), rotation=30, ha="right", fontsize=8)
     ax.set(xlabel=x, ylabel="within margins [%]", ylim=(-5, 105),
-           title=f"share of finished runs within margins over {x} (95 % Wilson intervals)")
+           title=f"within margins over {x} (95 % Wilson)")
     ax.grid(alpha=0.3)
     _tidy(ax)
     figs["share"] = fig
@@ -377,16 +396,18 @@ def figures(df: pd.DataFrame, ranked: list[str], bins: int = BINS, found: Bounda
         share = good.groupby([kx[fin], ky[fin]], observed=False).mean().unstack()
         count = good.groupby([kx[fin], ky[fin]], observed=False).size().unstack()
         fig, ax = plt.subplots(figsize=(7, 4.5))
-        im = ax.imshow(share.to_numpy(float).T, vmin=0, vmax=1, cmap="RdYlGn", aspect="auto", origin="lower")
+        pct = 100 * share.to_numpy(float).T
+        im = ax.imshow(pct, vmin=0, vmax=100, cmap="RdYlGn", aspect="auto", origin="lower")
         for i in range(share.shape[0]):
             for j in range(share.shape[1]):
                 n = count.iat[i, j]
-                if n:
-                    ax.text(i, j, f"{100 * share.iat[i, j]:.0f}%\nn={n}", ha="center", va="center", fontsize=7)
+                v = pct[j, i]
+                ink = "white" if n and (v < 25 or v > 80) else "black"
+                ax.text(i, j, f"{v:.0f}%\nn={n}" if n else "no runs", ha="center", va="center", fontsize=7, color=ink)
         ax.set_xticks(range(share.shape[0]), [_label(v) for v in share.index], rotation=30, ha="right", fontsize=8)
         ax.set_yticks(range(share.shape[1]), [_label(v) for v in share.columns], fontsize=8)
-        ax.set(xlabel=x, ylabel=y, title="share within margins on the two main parameters' bins (counts)")
-        fig.colorbar(im, ax=ax)
+        ax.set(xlabel=x, ylabel=y, title="within margins on the two main parameters' bins")
+        fig.colorbar(im, ax=ax, label="within margins [%]")
         _tidy(ax)
         figs["success_map"] = fig
     return figs
@@ -416,8 +437,20 @@ class Report:
     boundary: Boundary | None
     figures: dict
     timing: pd.DataFrame | None
-    manifest: dict
+    manifest: list
     errors: pd.DataFrame
+
+    def where_it_breaks(self) -> str:
+        """The boundary, or why there is none."""
+        if self.boundary is not None:
+            return self.boundary.describe()
+        c = self.counts
+        finished = c["within margins"] + c["outside margins"] + c["diverged"]
+        if finished and c["within margins"] == finished:
+            return "every finished run is within margins: no boundary inside the design"
+        if finished and c["within margins"] == 0:
+            return "no finished run is within margins: no boundary inside the design"
+        return "no boundary: fewer than two numeric parameters swept, or too few finished runs"
 
     def text(self) -> str:
         """The printed report: the counts, the ranking, a table per parameter, the boundary, the timings."""
@@ -432,8 +465,7 @@ class Report:
             cols = ["runs", "completed", "diverged", "errors", "within %", "95 % interval"] + \
                    [c for c in t.columns if c.startswith("worst ") and c.removeprefix("worst ") in PRINTED]
             lines.append(format_frame(t[cols], f"\nby {name}", 3))
-        if self.boundary is not None:
-            lines.append("\n" + self.boundary.describe())
+        lines.append("\n" + self.where_it_breaks())
         if self.timing is not None:
             lines.append(format_frame(self.timing, "\ntiming", 3))
         return "\n".join(lines)
@@ -468,40 +500,43 @@ pre{background:#f7f7f7;padding:0.6em;font-size:12px;overflow-x:auto}.note{color:
 def write(report: Report, page: Path) -> list[Path]:
     """The page (self-contained) and, beside it, each figure as PNG and each table as CSV."""
     from .plotting import save
-    folder = page.parent
+    folder, stem = page.parent, page.stem
     folder.mkdir(parents=True, exist_ok=True)
     written, imgs = [], []
     for name, fig in report.figures.items():
-        path = save(fig, folder / f"{name}.png")
+        path = save(fig, folder / f"{stem}_{name}.png")
         written.append(path)
         imgs.append(f'<img alt="{name}" src="data:image/png;base64,{base64.b64encode(path.read_bytes()).decode()}">')
     for name, t in report.tables.items():
-        written.append(write_csv(t, folder / f"by_{_file(name)}.csv"))
-    if len(report.ranking):
-        written.append(write_csv(report.ranking, folder / "ranking.csv"))
-    if len(report.errors):
-        written.append(write_csv(report.errors, folder / "errors.csv"))
+        written.append(write_csv(t, folder / f"{stem}_by_{_file(name)}.csv"))
+    for name, t in (("ranking", report.ranking), ("errors", report.errors), ("timing", report.timing)):
+        if t is not None and len(t):
+            written.append(write_csv(t, folder / f"{stem}_{name}.csv"))
     c = report.counts
-    m = report.manifest
-    parts = [f"<h1>Sweep report: {html.escape(m.get('name', Path(report.results).name))}</h1>",
+    sweeps = report.manifest
+    title = ", ".join(m.get("name", "") for m in sweeps) or Path(report.results).name
+    parts = [f"<h1>Sweep report: {html.escape(title)}</h1>",
              f"<p class='note'>{html.escape(report.results)}: {report.rows} runs: {c['within margins']} within "
              f"margins, {c['outside margins']} outside, {c['diverged']} diverged, {c['error']} errors</p>"]
-    if report.boundary is not None:
-        parts.append(f"<h2>Where it breaks</h2><p>{html.escape(report.boundary.describe())}</p>")
+    parts.append(f"<h2>Where it breaks</h2><p>{html.escape(report.where_it_breaks())}</p>")
     parts += imgs
     if len(report.ranking):
         parts.append("<h2>Parameters by the spread of the share within margins</h2>"
                      + report.ranking.to_html(float_format=lambda v: f"{v:.3g}"))
     for name, t in report.tables.items():
-        parts.append(f"<h2>By {html.escape(name)}</h2>" + t.to_html(float_format=lambda v: f"{v:.4g}"))
+        shown = t.drop(columns=["within lo %", "within hi %"])
+        parts.append(f"<h2>By {html.escape(name)}</h2>" + shown.to_html(float_format=lambda v: f"{v:.4g}"))
     if report.timing is not None:
         parts.append("<h2>Timing</h2>" + report.timing.to_html(float_format=lambda v: f"{v:.3g}"))
     if len(report.errors):
         parts.append("<h2>Errors</h2>" + report.errors.head(50).to_html())
-    if m:
+    if len(sweeps) > 1:
+        parts.append(f"<h2>The sweeps</h2><p>{len(sweeps)} sweeps wrote rows into this folder; the tables take "
+                     "them together.</p>")
+    for m in sweeps:
         versions = ", ".join(f"{k} {v}" for k, v in m.get("versions", {}).items())
-        parts.append(f"<h2>The sweep</h2><p class='note'>started {html.escape(str(m.get('started', '')))}; "
-                     f"{html.escape(versions)}</p>")
+        parts.append(f"<h2>Sweep {html.escape(m.get('name', ''))}</h2><p class='note'>{m.get('runs', '?')} runs in "
+                     f"its design; last started {html.escape(str(m.get('started', '')))}; {html.escape(versions)}</p>")
         if m.get("file_text"):
             parts.append(f"<pre>{html.escape(m['file_text'])}</pre>")
     text = (f"<!doctype html><html><head><meta charset='utf-8'><title>sweep report</title><style>{STYLE}</style>"
@@ -524,6 +559,9 @@ def run(args) -> int:
     from .cli_values import output_dir, output_file
     if args.out is not None and args.out_dir is not None:
         raise ValueError("--out and --out-dir: give one (the page, or the folder it goes to as report.html)")
+    if args.out is not None and Path(args.out).suffix.lower() not in (".html", ".htm"):
+        raise ValueError(f"--out {args.out}: the page is HTML; give a file name ending in .html")
+    read_rows(args.results)               # a folder without a sweep's rows is refused before any folder is made
     if args.out is not None:
         page = output_file(args.out, "--out")
     elif args.out_dir is not None:

@@ -87,6 +87,7 @@ def test_the_boundary_is_recovered_within_one_bin(random_sweep):
             assert abs(found.y_at(v) - true_mu) < bin_width, v
     lo, hi = found.y_mid_interval
     assert lo < found.y_mid < hi and hi - lo < bin_width
+    assert found.above and "margins hold above the line run.mu_scale" in found.describe()
     v_cross = true_speed_limit(float(df["run.mu_scale"].median()))
     a, b = found.x_drop
     assert a - (b - a) <= v_cross <= b + (b - a)
@@ -126,7 +127,8 @@ def test_a_running_sweep_is_read_as_far_as_it_is(tmp_path):
 def test_the_page_goes_where_it_is_told(random_sweep, tmp_path, capsys):
     page = tmp_path / "pages" / "sweep.html"
     assert main(["sweep-report", str(random_sweep), "--out", str(page)]) == 0
-    assert page.is_file() and (page.parent / "success_map.png").is_file() and (page.parent / "by_run_speed.csv").is_file()
+    assert page.is_file() and (page.parent / "sweep_success_map.png").is_file()
+    assert (page.parent / "sweep_by_run_speed.csv").is_file() and (page.parent / "sweep_timing.csv").is_file()
     text = page.read_text()
     assert "data:image/png;base64," in text and "Where it breaks" in text
     folder = tmp_path / "folder"
@@ -152,3 +154,43 @@ def test_parts_of_differing_types_are_read_together(tmp_path):
     df = read_rows(out)
     assert len(df) == 2 and df.max_abs_e_y.isna().tolist() == [False, True]
     assert outcomes(df).tolist() == ["within margins", "error"]
+
+
+def test_what_is_not_a_sweep_is_refused_before_any_folder_is_made(tmp_path, capsys):
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    pd.DataFrame({"a": [1, 2]}).to_parquet(foreign / "x.parquet")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for folder, why in ((foreign, "not a sweep's"), (empty, "no sweep rows"), (tmp_path / "none", "not a sweep's results")):
+        assert main(["sweep-report", str(folder)]) == 2
+        assert why in capsys.readouterr().err
+        assert not (folder.parent / f"{folder.name}_report").exists()
+    assert main(["sweep-report", str(foreign), "--out", str(tmp_path / "r.txt")]) == 2
+    assert "give a file name ending in .html" in capsys.readouterr().err
+
+
+def test_an_all_success_sweep_says_there_is_no_boundary(tmp_path):
+    out = tmp_path / "good"
+    for i in range(30):
+        write_row(out, fake_run(i + 1, 36.0 + 0.1 * i, 0.95 - 0.001 * i, 1.0))
+    report = build(out)
+    assert report.boundary is None
+    assert report.where_it_breaks() == "every finished run is within margins: no boundary inside the design"
+    assert "no boundary inside the design" in report.text()
+    # the tie at a zero spread is broken by how much the error moves: speed first
+    assert report.ranking.index[0] == "run.speed"
+
+
+def test_the_page_names_every_sweep_that_wrote_into_the_folder(tmp_path):
+    from comparison.sweep import write_manifest
+    out = tmp_path / "two"
+    for i in range(12):
+        write_row(out, fake_run(i + 1, 40.0 + i, 0.9, 1.0))
+    for name in ("first", "second", "first"):
+        write_manifest(out, {"name": name, "runs": [{}] * 3, "path": None})
+    page = tmp_path / "page" / "two.html"
+    assert main(["sweep-report", str(out), "--out", str(page)]) == 0
+    text = page.read_text()
+    assert "Sweep report: first, second" in text or "Sweep report: second, first" in text
+    assert "2 sweeps wrote rows into this folder" in text
