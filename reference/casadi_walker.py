@@ -37,10 +37,15 @@ class CasadiWalker:
         The symbol vectors.
     """
 
-    def __init__(self, var_index: dict, param_index: dict, x: ca.SX, p: ca.SX):
+    def __init__(self, var_index: dict, param_index: dict, x: ca.SX, p: ca.SX, hints: dict | None = None):
         self.var_index, self.param_index, self.x, self.p = var_index, param_index, x, p
         self._memo: dict[int, ca.SX] = {}
         self._keep: list = []  # keeps translated nodes alive so their ids stay unique
+        #: id(Pyomo expression node) -> (casadi Function, [Pyomo argument expressions], output index): the
+        #: node's value as the Function of its arguments (the formulation vouches for the two being equal;
+        #: the same Function on the same arguments is called once for all its outputs)
+        self.hints = hints or {}
+        self._calls: dict = {}
 
     def __call__(self, expr) -> ca.SX:
         return self._walk(expr)
@@ -52,10 +57,19 @@ class CasadiWalker:
         hit = self._memo.get(key)
         if hit is not None:
             return hit
-        out = self._translate(node)
+        hint = self.hints.get(key)
+        out = self._translate(node) if hint is None else self._hinted(*hint)
         self._memo[key] = out
         self._keep.append(node)
         return out
+
+    def _hinted(self, fn, args, j):
+        call = (id(fn), tuple(id(a) for a in args))
+        outs = self._calls.get(call)
+        if outs is None:
+            outs = self._calls[call] = fn(ca.vertcat(*[self._walk(a) for a in args]))
+            self._keep.append(args)
+        return outs[j]
 
     def _translate(self, node):
         if not node.is_expression_type():

@@ -58,6 +58,10 @@ class ReferenceSolution:
     iterations: int
     solve_time: float
     states: tuple = ()
+    #: the plan's defect (the NMPC's: reference.nmpc.plan_defect); NaN where not measured
+    defect: float = float("nan")
+    #: the NMPC's transcription grid that gave the plan, "elements x points" per sample ("rk4 x substeps")
+    grid: str = ""
 
     @property
     def ok(self) -> bool:

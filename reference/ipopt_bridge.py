@@ -111,6 +111,8 @@ class IpoptResult:
     solve_time: float
     objective: float
     multipliers: np.ndarray = None
+    #: (z_L, z_U): the multipliers of the variables' lower and upper bounds
+    bound_multipliers: tuple = (None, None)
 
     @property
     def ok(self) -> bool:
@@ -138,9 +140,13 @@ class CompiledModel:
     ----------
     model : pyomo ConcreteModel
         One active objective; constraints with constant bounds.
+    hints : dict, optional
+        ``id(expression node) -> (casadi Function, argument expressions, output index)``: subexpressions the
+        formulation also has as a CasADi Function of (some of) their arguments, translated by calling it
+        (:class:`reference.casadi_walker.CasadiWalker`) instead of node by node.
     """
 
-    def __init__(self, model):
+    def __init__(self, model, hints: dict | None = None):
         self.model = model
         self.variables = [v for v in model.component_data_objects(pyo.Var, active=True, descend_into=True)
                           if not v.fixed]
@@ -158,7 +164,7 @@ class CompiledModel:
         n, npar = len(self.variables), len(self.params)
         x, p = ca.SX.sym("x", n), ca.SX.sym("p", npar)
         walk = CasadiWalker({id(v): i for i, v in enumerate(self.variables)},
-                            {id(q): i for i, q in enumerate(self.params)}, x, p)
+                            {id(q): i for i, q in enumerate(self.params)}, x, p, hints)
         obj = objectives[0]
         f = walk(obj.expr) * (1.0 if obj.sense == pyo.minimize else -1.0)
         rows, lo, hi = [], [], []
@@ -265,13 +271,16 @@ class IpoptSession:
     route : str, optional
         ``"casadi"`` or ``"cyipopt"`` (:data:`ROUTES`; default ``$LATSTAB_IPOPT_ROUTE``, else
         :data:`DEFAULT_ROUTE`).
+    hints : dict, optional
+        Subexpressions to translate as CasADi Functions (:class:`CompiledModel`).
     """
 
-    def __init__(self, model, options: dict | None = None, warm_start: bool = True, route: str | None = None):
+    def __init__(self, model, options: dict | None = None, warm_start: bool = True, route: str | None = None,
+                 hints: dict | None = None):
         self.route = route or os.environ.get(ROUTE_SWITCH, DEFAULT_ROUTE)
         if self.route not in ROUTES:
             raise ValueError(f"Ipopt route must be one of {ROUTES} (argument or ${ROUTE_SWITCH}), got {self.route!r}")
-        self.compiled = CompiledModel(model)
+        self.compiled = CompiledModel(model, hints)
         c = self.compiled
         self.options = {**DEFAULT_OPTIONS, **(options or {})}
         self.warm_start = warm_start
@@ -292,20 +301,26 @@ class IpoptSession:
             out[k] = v if warm or k not in self.options else self.options[k]
         return out
 
-    def solve(self, x0: np.ndarray | None = None, p: np.ndarray | None = None) -> IpoptResult:
+    def solve(self, x0: np.ndarray | None = None, p: np.ndarray | None = None, warm=None) -> IpoptResult:
         """Solve at the current Param values (or at parameter vector ``p``, in
-        :attr:`CompiledModel.params` order); ``x0`` overrides the start point."""
+        :attr:`CompiledModel.params` order); ``x0`` overrides the start point.  ``warm`` = (x, lam_g, z_L,
+        z_U) is a primal-dual start of the caller's (a shifted previous solution) instead of the last
+        solution's."""
         cb = self.callbacks
         cb.p = np.ascontiguousarray(self.compiled.param_values() if p is None else p, dtype=float)
         cb.iterations = 0
-        warm = self.warm_start and self._last is not None
-        if warm:
+        if warm is not None:
+            x_w, lam, zl, zu = warm
+            start = x_w if x0 is None else x0
+            multipliers = {"lagrange": np.asarray(lam, float), "zl": np.asarray(zl, float), "zu": np.asarray(zu, float)}
+        elif self.warm_start and self._last is not None:
             x_prev, lam, zl, zu = self._last
             start = x_prev if x0 is None else x0
             multipliers = {"lagrange": lam, "zl": zl, "zu": zu}
         else:
             start = self.compiled.var_values() if x0 is None else x0
             multipliers = None
+        warm = multipliers is not None
         start = np.asarray(start, float)
         #: what this solve started from (x0, p, the warm multipliers or None), for benchmarks
         self.last_start = (start.copy(), cb.p.copy(), multipliers)
@@ -327,7 +342,7 @@ class IpoptSession:
         self._last = (x, lam, zl, zu) if status == "optimal" else None
         self.compiled.load(x)
         return IpoptResult(x=x, status=status, message=msg, iterations=iterations, solve_time=wall,
-                           objective=obj, multipliers=lam)
+                           objective=obj, multipliers=lam, bound_multipliers=(zl, zu))
 
     def _solve_casadi(self, start, p, warm: bool, multipliers):
         """The same NLP by CasADi's own Ipopt (``casadi.nlpsol``), one solver per warm/cold options."""
