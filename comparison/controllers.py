@@ -68,6 +68,11 @@ class ControlStep:
     phase: str = ""
     #: offset-free estimate (lateral [m/s^2], yaw [rad/s^2] acceleration), or None
     disturbance: np.ndarray = None
+    #: the NMPC's plan defect (reference.nmpc.plan_defect: the plan against its inputs re-simulated, relative
+    #: to the states' scales at the car's limits); NaN for controllers without a transcription
+    defect: float = np.nan
+    #: the NMPC's transcription grid that gave the plan ("1x3": elements x collocation points per sample)
+    plan_grid: str = ""
 
 
 class RealtimeController:
@@ -133,11 +138,15 @@ class CFTOCController:
 
 
 class NMPCController:
-    """The nonlinear Pyomo MPC from the plant state, solved by Ipopt each step."""
+    """The nonlinear Pyomo MPC from the plant state, solved by Ipopt each step.
+
+    Each solve starts from the previous solution shifted by a sample; the first (and any after a step that
+    was not optimal) starts from the realtime controller's plan on the same problem, simulated on the NMPC's
+    model (``first_guess = False``: from the measured state held instead)."""
 
     name = "nmpc"
 
-    def __init__(self, params, settings, bank=0.0, options=None, speed=None):
+    def __init__(self, params, settings, bank=0.0, options=None, speed=None, first_guess: bool = True):
         from reference.nmpc import NMPC
         if settings.offset_free:
             raise ValueError("offset_free is not available for the NMPC (its model is the plant's own); "
@@ -146,6 +155,15 @@ class NMPCController:
         self.tire = make_tire(params)
         self.solver = NMPC(params, settings, bank=bank, options=options, speed=speed)
         self.estimator = estimator_for(params, settings)         # the dead time's commands, the servo's angle
+        self.first_guess = first_guess
+
+    @staticmethod
+    def _realtime_plan(prob):
+        """The realtime QP's plan (its decisions, (N, m)) on the NMPC's own problem, or None if it found none."""
+        from realtime import solve_problem
+        sol = solve_problem(prob)
+        ok = sol.status == "optimal" and sol.u is not None and np.isfinite(sol.u).all()
+        return sol.u if ok else None
 
     def step(self, x, W0, x_ref, **ref) -> ControlStep:
         t0 = time.perf_counter()
@@ -154,8 +172,13 @@ class NMPCController:
         if self.settings.dead_time:
             # the plant model itself over the dead time, with the commands on their way through the servo
             x, (y_ref, psi_ref) = self._over_dead_time(x, W0, ref, prob), self._line_ahead(x, ref)
-        sol = self.solver.solve(prob, x, y_ref=y_ref, psi_ref=psi_ref)
-        return _reference_step(prob, sol, t0, self.params)
+        guess = None
+        if self.first_guess and self.solver._previous is None:
+            guess = self._realtime_plan(prob)
+        sol = self.solver.solve(prob, x, y_ref=y_ref, psi_ref=psi_ref, guess=guess)
+        out = _reference_step(prob, sol, t0, self.params)
+        out.defect, out.plan_grid = sol.defect, sol.grid
+        return out
 
     def _over_dead_time(self, x, W0, ref, prob):
         plant = Plant(self.params, self.tire, Environment(bank=ref.get("bank", 0.0)),

@@ -137,6 +137,19 @@ class MPCSettings:
         Per-sample standard deviation of the model's prediction error on each filtered state.
     measurement_noise : float
         Standard deviation of each measured state in the filter.
+    nmpc_transcription : str
+        How the NMPC states its dynamics (``reference.nmpc``): ``"collocation"`` (Radau IIA
+        direct collocation) or ``"rk4"`` (nested RK4 steps, a cross-check).
+    nmpc_elements : int or None
+        Collocation's finite elements per sample, each twice as long as the one before it (None: 3 for
+        the EV, 1 for the VHS car; the first sample has one more).
+    nmpc_order : int or None
+        Collocation points per finite element (Radau IIA of order 2 x points - 1; None: 3 for the EV,
+        2 for the VHS car, 4 for the VHS car with a servo model).
+    nmpc_defect_tol : float
+        The NMPC's plan defect it accepts (``reference.nmpc.plan_defect``): an optimal plan whose defect
+        is larger is solved again with one collocation point more per element, started from it
+        (0: never).
     slack_quadratic : float
         Adds slack_quadratic * slack_penalty * (s / bound)^2 per slack.  It
         changes nothing while the constraints can be met (the L1 part stays
@@ -170,6 +183,10 @@ class MPCSettings:
     disturbance_noise: tuple = DISTURBANCE_NOISE
     state_noise: float = STATE_NOISE
     measurement_noise: float = MEASUREMENT_NOISE
+    nmpc_transcription: str = "collocation"
+    nmpc_elements: int | None = None
+    nmpc_order: int | None = None
+    nmpc_defect_tol: float = 1e-4
 
     def __post_init__(self):
         if not (isinstance(self.N, int) and 1 <= self.N <= 500):
@@ -229,6 +246,17 @@ class MPCSettings:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1e3):
                 raise SettingsError(f"{name} must be a standard deviation in (0, 1e3], got {v!r}")
+        if self.nmpc_transcription not in ("collocation", "rk4"):
+            raise SettingsError(f"nmpc_transcription must be 'collocation' or 'rk4', got {self.nmpc_transcription!r}")
+        e = self.nmpc_elements
+        if e is not None and not (isinstance(e, int) and not isinstance(e, bool) and 1 <= e <= 20):
+            raise SettingsError(f"nmpc_elements must be an integer in 1..20 (or absent), got {e!r}")
+        o = self.nmpc_order
+        if o is not None and not (isinstance(o, int) and not isinstance(o, bool) and 1 <= o <= 6):
+            raise SettingsError(f"nmpc_order must be an integer in 1..6 (or absent), got {o!r}")
+        d = self.nmpc_defect_tol
+        if not (isinstance(d, (int, float)) and not isinstance(d, bool) and 0.0 <= d <= 1.0):
+            raise SettingsError(f"nmpc_defect_tol must be a number in [0, 1] (0: no refinement), got {d!r}")
         outs = self.offset_free_outputs
         if outs is not None and not (isinstance(outs, tuple) and outs and all(isinstance(o, str) for o in outs)):
             raise SettingsError(f"offset_free_outputs must be a list of model state names, got {outs!r}")

@@ -241,6 +241,10 @@ class ControllerTable(Strict):
     disturbance_noise: Annotated[list[Annotated[float, Field(gt=0.0, le=1e3)]], Field(min_length=4, max_length=4)] = None
     state_noise: Annotated[float, Field(gt=0.0, le=1e3)] = None
     measurement_noise: Annotated[float, Field(gt=0.0, le=1e3)] = None
+    nmpc_transcription: Literal["collocation", "rk4"] = None
+    nmpc_elements: Annotated[int, Field(ge=1, le=20)] = None
+    nmpc_order: Annotated[int, Field(ge=1, le=6)] = None
+    nmpc_defect_tol: Annotated[float, Field(ge=0.0, le=1.0)] = None
 
     def given(self) -> dict:
         """The settings the file gives (tuples for lists)."""

@@ -153,19 +153,18 @@ def test_nmpc_path_kinematics_against_the_frenet_frame_and_the_linear_path_model
     (e_y' = u sin e_psi + v cos e_psi, e_psi' = r - kappa (u cos e_psi - v sin e_psi) / (1 - kappa e_y)),
     and their central differences at the line against the linear path model's entries (e_y' = v_y +
     u e_psi, e_psi' = r - u kappa), an implementation that shares none of this code."""
-    from types import SimpleNamespace
     from vehicle.models import linear_model, operating_point
+    from vehicle.ops import SCALAR
     p = V.load_vehicle("dallara_av21")
     s = paper_settings(p, path_model=True, N=5)
     nm = NMPC(p, s)
     u, kap = 50.0, 2e-3
-    M = SimpleNamespace(speed=u, kappa=[kap] * s.N)
     W = [0.0] * 8
 
     def rhs(e_y, e_psi, v_y, r):
         xs = {"e_y": e_y, "e_psi": e_psi, "v_y": v_y, "r": r, "phi": 0.0, "phi_dot": 0.0}
-        out = nm._rhs(M, xs, W, 0)
-        return float(pyo.value(out["e_y"])), float(pyo.value(out["e_psi"]))
+        out = nm.derivatives(xs, W, u, kap, SCALAR)
+        return float(out["e_y"]), float(out["e_psi"])
     e_y, e_psi, v, r = 0.8, 0.03, -0.4, 0.12
     dy, dpsi = rhs(e_y, e_psi, v, r)
     assert dy == pytest.approx(u * np.sin(e_psi) + v * np.cos(e_psi), rel=1e-13)

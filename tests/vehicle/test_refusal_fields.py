@@ -222,3 +222,24 @@ def test_the_checkpoint_line_defaults_are_a_quarter_metre_and_2000_m_past_the_la
     assert line._x[0] == 0.0 and line._x[-1] == pytest.approx(2100.0, abs=1e-9)
     assert line.length == pytest.approx(2100.0, abs=1e-9)      # a straight line: arc length is x
     assert line.bank(50.0) == 0.07 and isinstance(line.bank(0.0), float)
+
+
+@pytest.mark.parametrize("key, value, reason", [
+    ("nmpc_order", 7, "less than or equal to 6"),
+    ("nmpc_elements", 0, "greater than or equal to 1"),
+    ("nmpc_defect_tol", -1e-4, "greater than or equal to 0"),
+    ("nmpc_transcription", "euler", "'collocation' or 'rk4'"),
+])
+def test_nmpc_transcription_settings_out_of_range_name_their_key(tmp_path, key, value, reason):
+    """The NMPC's grid and defect tolerance from a scenario file: a value out of range names the file, the
+    key and the bound; values in range reach the settings."""
+    f = tmp_path / "s.toml"
+    doc = _doc("dallara_overtake_nominal")
+    doc["controller"][key] = value
+    exc = _refuse(doc, f)
+    assert (exc.path, exc.key) == (str(f), f"controller.{key}")
+    assert reason in exc.reason
+    doc = _doc("dallara_overtake_nominal")
+    doc["controller"].update(nmpc_order=3, nmpc_elements=2, nmpc_defect_tol=1e-5, nmpc_transcription="rk4")
+    s = parse_scenario(doc, f).settings
+    assert (s.nmpc_order, s.nmpc_elements, s.nmpc_defect_tol, s.nmpc_transcription) == (3, 2, 1e-5, "rk4")
