@@ -114,6 +114,15 @@ def build_parser() -> argparse.ArgumentParser:
     so.add_argument("--formulation", choices=("cftoc", "nmpc"), default="cftoc", help="reference formulation")
     so.add_argument("--ipopt", action="append", metavar="KEY=VALUE", type=V.ipopt_option,
                     help="an Ipopt option, e.g. tol=1e-10 or max_iter=50 (repeatable; default tol 1e-8, mumps)")
+    so.add_argument("--transcription", choices=("collocation", "rk4"), default=None,
+                    help="the NMPC's transcription (default the scenario's: collocation)")
+    so.add_argument("--elements", type=V.integer(1, 20), default=None,
+                    help="the NMPC's collocation elements per sample (default: 2 for the EV, 1 for the VHS car)")
+    so.add_argument("--order", type=V.integer(1, 6), default=None,
+                    help="the NMPC's collocation points per element (default: 3 for the EV, 2 for the VHS car, "
+                         "4 with a servo model)")
+    so.add_argument("--substeps", type=V.integer(1, 200), default=None,
+                    help="RK4 steps per sample with --transcription rk4 (default enough for the EV's wheel spin)")
     so.add_argument("--out", default=None, help="write the trajectory as CSV")
     _add_plant(so)
     so.set_defaults(handler="comparison.solve_cmd")

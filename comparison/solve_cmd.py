@@ -12,14 +12,21 @@ from .crosscheck import RecordingController
 from .tables import format_frame, write_csv
 
 
-def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict | None = None, plant=None):
+def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict | None = None, plant=None,
+                  nmpc: dict | None = None):
     """Drive the realtime controller to step K, then solve that step's problem by the reference.
 
     Returns (solution, problem, table) where table has one row per horizon
     stage with the states and decisions.  ``options`` are Ipopt options
     (tol, max_iter, mumps_* ...) on top of the defaults; ``plant``: the plant driven to step K
-    (default the scenario's).
+    (default the scenario's); ``nmpc``: the NMPC's transcription settings (``transcription``,
+    ``elements``, ``order``, ``substeps``; None: the scenario's).  The NMPC's solution carries its
+    plan defect and grid (``sol.defect``, ``sol.grid``).
     """
+    import dataclasses
+    nmpc = {k: v for k, v in (nmpc or {}).items() if v is not None}
+    if nmpc and formulation != "nmpc":
+        raise ValueError(f"--{' --'.join(sorted(nmpc))} appl{'y' if len(nmpc) > 1 else 'ies'} to --formulation nmpc only")
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     if not 0 <= step < sc.steps:
         raise ValueError(f"--step must be in 0..{sc.steps - 1} for {sc.name}, got {step}")
@@ -37,8 +44,19 @@ def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict
         # the reference line as the closed loop formed it at this step
         ref = ReferenceGenerator(sc)({k: row[k] for k in ("x", "y", "psi", "v_y")})
         from reference.nmpc import NMPC
-        nmpc = NMPC(sc.vehicle, sc.settings, bank=sc.bank, options=options, speed=sc.speed)
-        sol = nmpc.solve(prob, x, y_ref=ref["y_ref"], psi_ref=ref["psi_ref"])
+        settings = sc.settings
+        if "transcription" in nmpc:
+            settings = dataclasses.replace(settings, nmpc_transcription=nmpc["transcription"])
+        if "elements" in nmpc or "order" in nmpc:
+            settings = dataclasses.replace(settings, nmpc_elements=nmpc.get("elements", settings.nmpc_elements),
+                                           nmpc_order=nmpc.get("order", settings.nmpc_order))
+        solver = NMPC(sc.vehicle, settings, bank=sc.bank, options=options, speed=sc.speed,
+                      substeps=nmpc.get("substeps"))
+        if "substeps" in nmpc and solver.transcription != "rk4":
+            raise ValueError("--substeps applies to --transcription rk4 only")
+        # started as the closed loop's first NMPC step: the realtime plan simulated on the NMPC's model
+        from .controllers import NMPCController
+        sol = solver.solve(prob, x, y_ref=ref["y_ref"], psi_ref=ref["psi_ref"], guess=NMPCController._realtime_plan(prob))
     else:
         raise ValueError(f"formulation must be cftoc or nmpc, got {formulation!r}")
     stages = pd.DataFrame(sol.x, columns=list(sol.states))
@@ -75,12 +93,17 @@ def run(args) -> int:
     from .cli_values import output_file
     if args.out:
         output_file(args.out, "--out")
+    nmpc = {k: getattr(args, k, None) for k in ("transcription", "elements", "order", "substeps")}
     sol, prob, stages = solve_at_step(args.scenario, args.step, args.formulation, ipopt_options(args.ipopt),
-                                      plant=args.plant)
+                                      plant=args.plant, nmpc=nmpc)
     print(format_frame(stages, f"{args.formulation} at step {args.step} of {args.scenario} "
                                f"(N = {prob.N}, dt = {prob.dt:g} s)", 5))
     print(f"\nIpopt: {sol.status} ({sol.message}); {sol.iterations} iterations, {sol.solve_time * 1e3:.1f} ms; "
           f"cost {sol.cost:.8g}; largest slack {sol.slack.max(initial=0.0):.3g}")
+    if args.formulation == "nmpc":
+        print(f"transcription {sol.grid} per sample; plan defect {sol.defect:.2g} (its inputs re-run by CVODES "
+              f"at rtol 1e-10, largest state error over the state's scale; accepted up to "
+              f"{load_scenario(args.scenario).settings.nmpc_defect_tol:g})")
     if args.out:
         write_csv(stages, args.out)
         print(f"wrote {args.out}")
