@@ -13,7 +13,9 @@ section comes from this script.
    loop on the EV at its limit and the Dallara overtake, with each transcription's build and solve times.
 4. ``compare``: ``latstab compare ev_torque_vectoring_limit`` (all four controllers) timed as a user runs it.
 
-    python bench/bench_nmpc.py [scenarios] [starts] [transcriptions] [compare]
+    python bench/bench_nmpc.py [scenarios[=NAME,...]] [starts] [transcriptions] [compare]
+
+(``scenarios=oval_55,...``: those scenarios again, their rows replacing theirs in bench/results/nmpc_scenarios.csv.)
 """
 import dataclasses
 import os
@@ -82,7 +84,11 @@ def scenarios(names=None):
         print(pd.DataFrame(rows[-1:]).to_string(index=False, float_format=lambda v: f"{v:.3g}"), flush=True)
     out = pd.DataFrame(rows)
     OUT.mkdir(exist_ok=True)
-    out.to_csv(OUT / "nmpc_scenarios.csv", index=False)
+    path = OUT / "nmpc_scenarios.csv"
+    if names and path.exists():         # some scenarios again: their rows replace the recorded ones
+        old = pd.read_csv(path)
+        out = pd.concat([old[~old.scenario.isin(out.scenario)], out]).sort_values("scenario", kind="stable")
+    out.to_csv(path, index=False)
     print(f"\n{_machine()}\n")
     print(_markdown(out))
     return out
@@ -200,15 +206,20 @@ def transcriptions(names=("ev_torque_vectoring_limit", "dallara_overtake_nominal
 
 
 def compare():
-    cmd = ["latstab", "compare", "ev_torque_vectoring_limit", "--controllers", "realtime", "realtime-trajectory",
-           "cftoc", "nmpc", "--out", str(OUT / "nmpc_compare")]
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    print(proc.stdout[-4000:])
-    if proc.returncode:
-        print(proc.stderr[-4000:])
-    print(f"`{' '.join(cmd[:-2])}`: {wall:.1f} s wall, exit {proc.returncode} ({_machine()})")
+    import shutil
+    exe = shutil.which("latstab") or str(Path(sys.executable).with_name("latstab"))   # the venv's, unactivated
+    cmd = [exe, "compare", "ev_torque_vectoring_limit", "--controllers", "realtime", "realtime-trajectory",
+           "cftoc", "nmpc", "--out-dir"]
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:        # the plots are not kept; the printed table is
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd + [tmp], capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+    text = proc.stdout[-4000:] + (proc.stderr[-4000:] if proc.returncode else "")
+    text += f"\n`latstab {' '.join(cmd[1:-1])}`: {wall:.1f} s wall, exit {proc.returncode} ({_machine()})\n"
+    print(text)
+    OUT.mkdir(exist_ok=True)
+    (OUT / "nmpc_compare.txt").write_text(text)
 
 
 if __name__ == "__main__":

@@ -45,15 +45,18 @@ def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict
         ref = ReferenceGenerator(sc)({k: row[k] for k in ("x", "y", "psi", "v_y")})
         from reference.nmpc import NMPC
         settings = sc.settings
-        if "transcription" in nmpc:
-            settings = dataclasses.replace(settings, nmpc_transcription=nmpc["transcription"])
-        if "elements" in nmpc or "order" in nmpc:
-            settings = dataclasses.replace(settings, nmpc_elements=nmpc.get("elements", settings.nmpc_elements),
-                                           nmpc_order=nmpc.get("order", settings.nmpc_order))
-        solver = NMPC(sc.vehicle, settings, bank=sc.bank, options=options, speed=sc.speed,
-                      substeps=nmpc.get("substeps"))
-        if "substeps" in nmpc and solver.transcription != "rk4":
+        transcription = nmpc.get("transcription", settings.nmpc_transcription)
+        if "substeps" in nmpc and transcription != "rk4":
             raise ValueError("--substeps applies to --transcription rk4 only")
+        grid = sorted(k for k in ("elements", "order") if k in nmpc)
+        if grid and transcription != "collocation":
+            raise ValueError(f"--{' --'.join(grid)} appl{'y' if len(grid) > 1 else 'ies'} to --transcription "
+                             "collocation only")
+        settings = dataclasses.replace(settings, nmpc_transcription=transcription,
+                                       nmpc_elements=nmpc.get("elements", settings.nmpc_elements),
+                                       nmpc_order=nmpc.get("order", settings.nmpc_order))
+        solver = NMPC(sc.vehicle, settings, bank=sc.bank, options=options, speed=sc.speed,
+                      substeps=nmpc.get("substeps"), transcription=transcription)
         # started as the closed loop's first NMPC step: the realtime plan simulated on the NMPC's model
         from .controllers import NMPCController
         sol = solver.solve(prob, x, y_ref=ref["y_ref"], psi_ref=ref["psi_ref"], guess=NMPCController._realtime_plan(prob))

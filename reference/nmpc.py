@@ -162,6 +162,8 @@ class NMPC:
             transcription = "rk4" if substeps is not None else settings.nmpc_transcription
         if transcription not in TRANSCRIPTIONS:
             raise ValueError(f"transcription must be one of {TRANSCRIPTIONS}, got {transcription!r}")
+        if transcription == "collocation" and substeps is not None:
+            raise ValueError("substeps apply to the rk4 transcription; collocation takes nmpc_elements and nmpc_order")
         self.transcription = transcription
         if substeps is None:
             substeps = 2
