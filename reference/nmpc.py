@@ -38,7 +38,9 @@ sample repeated); a cold start holds the states at x0, or follows a given plan
 simulated on the model (:meth:`NMPC.solve`'s ``guess``).  Each solve reports the
 plan's defect (:func:`plan_defect`): its inputs re-simulated from x0 on the
 same equations by an adaptive stiff integrator, against the plan's states,
-relative to each state's scale at the car's limits.
+relative to each state's scale at the car's limits; a plan whose defect exceeds
+``nmpc_defect_tol`` is solved again with one collocation point more per element
+(:meth:`NMPC.solve`).
 """
 from __future__ import annotations
 
