@@ -341,8 +341,8 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                     "iterations": out.iterations, "status": out.status, "flags": ",".join(out.flags),
                     "phase": getattr(out, "phase", ""),
                     **_disturbance_columns(out),
-                    **({"plan_defect": float(out.defect)} if hasattr(out, "defect") and
-                       not math.isnan(float(getattr(out, "defect", math.nan))) else {}),
+                    **({"plan_defect": float(out.defect)}
+                       if not math.isnan(float(getattr(out, "defect", math.nan))) else {}),
                     **({"plan_grid": str(out.plan_grid)} if getattr(out, "plan_grid", "") else {}),
                     "cost": out.cost})
         rows.append(row)

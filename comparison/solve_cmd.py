@@ -12,6 +12,11 @@ from .crosscheck import RecordingController
 from .tables import format_frame, write_csv
 
 
+def _only(options, where: str) -> str:
+    """The refusal of options given where they do not apply: "--a --b apply to WHERE only"."""
+    return f"--{' --'.join(options)} appl{'y' if len(options) > 1 else 'ies'} to {where} only"
+
+
 def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict | None = None, plant=None,
                   nmpc: dict | None = None):
     """Drive the realtime controller to step K, then solve that step's problem by the reference.
@@ -26,7 +31,7 @@ def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict
     import dataclasses
     nmpc = {k: v for k, v in (nmpc or {}).items() if v is not None}
     if nmpc and formulation != "nmpc":
-        raise ValueError(f"--{' --'.join(sorted(nmpc))} appl{'y' if len(nmpc) > 1 else 'ies'} to --formulation nmpc only")
+        raise ValueError(_only(sorted(nmpc), "--formulation nmpc"))
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     if not 0 <= step < sc.steps:
         raise ValueError(f"--step must be in 0..{sc.steps - 1} for {sc.name}, got {step}")
@@ -47,11 +52,10 @@ def solve_at_step(scenario, step: int, formulation: str = "cftoc", options: dict
         settings = sc.settings
         transcription = nmpc.get("transcription", settings.nmpc_transcription)
         if "substeps" in nmpc and transcription != "rk4":
-            raise ValueError("--substeps applies to --transcription rk4 only")
+            raise ValueError(_only(["substeps"], "--transcription rk4"))
         grid = sorted(k for k in ("elements", "order") if k in nmpc)
         if grid and transcription != "collocation":
-            raise ValueError(f"--{' --'.join(grid)} appl{'y' if len(grid) > 1 else 'ies'} to --transcription "
-                             "collocation only")
+            raise ValueError(_only(grid, "--transcription collocation"))
         settings = dataclasses.replace(settings, nmpc_transcription=transcription,
                                        nmpc_elements=nmpc.get("elements", settings.nmpc_elements),
                                        nmpc_order=nmpc.get("order", settings.nmpc_order))

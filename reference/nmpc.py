@@ -199,7 +199,7 @@ class NMPC:
         self.states = nmpc_states(params) + tuple(name for name, _ in self._servo)
         self._bank = None
         self.model = self.session = None
-        self._fine, self._count = None, 0       # the refined NMPC (solve), the solves so far
+        self._fine = None                       # the refined NMPC (solve)
         self._build(bank)
 
     # ------------------------------------------------------------------ model
@@ -386,11 +386,14 @@ class NMPC:
 
         actuation = {}
 
-        def rhs(t, time):
-            k = _sample_of(time, dt, N)
+        def W_at(k):                   # sample k's actuation expressions, made once
             if k not in actuation:
                 actuation[k] = self._actuation(M, k)
-            W = actuation[k]
+            return actuation[k]
+
+        def rhs(t, time):
+            k = _sample_of(time, dt, N)
+            W = W_at(k)
             xs = [M.xs[t, j] for j in range(len(S))]
             d = self.derivatives(dict(zip(S, xs)), W, M.speed, M.kappa[k])
             args = xs + list(W) + [M.speed, M.kappa[k]]
@@ -408,10 +411,7 @@ class NMPC:
         tau = self.settings.steer_time_constant
 
         def exact(t, t0, elapsed):
-            k = _sample_of(t0 + elapsed, dt, N)
-            if k not in actuation:
-                actuation[k] = self._actuation(M, k)
-            W = actuation[k]
+            W = W_at(_sample_of(t0 + elapsed, dt, N))
             decay = math.exp(-elapsed / tau)
             return {i: W[a] + (M.xs[t0, i] - W[a]) * decay for i, a in lags.items()}
         keys, points = collocate(M, M.t, M.xs, rhs, ncp=self.order, exact=exact if lags else None)
@@ -598,26 +598,30 @@ class NMPC:
         this plan, and so on up to 6 points; the finest
         answer is returned, with every solve's iterations and times summed.  A refined solve that is not
         optimal returns the plan before it, optimal, its defect as measured, and says so in the message."""
-        self._count += 1
         sol = self._solve(problem, plant_x, y_ref, psi_ref, x_start, guess)
         tol = self.settings.nmpc_defect_tol
         if not (self.transcription == "collocation" and tol and sol.ok and not sol.defect <= tol and self.order < 6):
+            if self._fine is not None:          # the finer NLPs' plans are no longer of the last step
+                self._fine._forget()
             return sol
-        fine = self._refined()
-        if fine._count != self._count - 1:      # no refined plan of the last step to shift
-            fine._previous = None
-        fine._count = self._count - 1           # (its solve counts this step; it refines further if need be)
+        fine = self._refined()                  # (it refines further if need be)
         better = fine.solve(problem, plant_x, y_ref, psi_ref, x_start, sol.u)
         total = dict(iterations=sol.iterations + better.iterations, solve_time=sol.solve_time + better.solve_time)
         note = f"refined from {self.grid} (defect {sol.defect:.2g}) to {fine.grid}"
         if not better.ok and fine.last_start == "shifted":      # again, from this step's plan
-            fine._previous, fine._count = None, self._count - 1
+            fine._previous = None
             better = fine.solve(problem, plant_x, y_ref, psi_ref, x_start, sol.u)
             total = {k: v + getattr(better, k) for k, v in total.items()}
             note += " (from its shifted plan, then from this one)"
         if not better.ok:
             return dataclasses.replace(sol, message=f"{sol.message}; {note} failed: {better.status}", **total)
         return dataclasses.replace(better, message=f"{better.message}; {note}", **total)
+
+    def _forget(self) -> None:
+        """Drop the shifted starts of this NMPC and of its finer ones."""
+        self._previous = None
+        if self._fine is not None:
+            self._fine._forget()
 
     def _refined(self) -> "NMPC":
         """The NMPC with one collocation point more per element (built once, at its first use)."""
