@@ -41,6 +41,21 @@ def _add_plant(parser) -> None:
     parser.add_argument("--plant", type=_plant, default=None, metavar="PLANT", help=PLANT_HELP)
 
 
+def _timeout(text: str) -> float:
+    from .boundary import check_timeout
+    try:
+        return check_timeout(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--call-timeout: ")) from None
+
+
+def _add_timeout(parser) -> None:
+    from .boundary import DEFAULT_TIMEOUT
+    parser.add_argument("--call-timeout", type=_timeout, default=None, metavar="SECONDS",
+                        help="time limit of each call into the plant or the controller; a call past it ends the "
+                             f"run with status error, the rows before it kept (default {DEFAULT_TIMEOUT:g} s)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = V.Parser(
         prog="latstab",
@@ -186,6 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
                          + PLANT_HELP.partition(": ")[2])
     sw.add_argument("--trajectories", action="store_true",
                     help="also keep every run's trajectory under OUT/_trajectories/<run_id>.parquet")
+    _add_timeout(sw)
     sw.set_defaults(handler="comparison.sweep")
 
     sr = sub.add_parser(
@@ -217,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="measurement noise standard deviation on a plant state, e.g. v_y=0.05")
     ru.add_argument("--seed", type=V.integer(0, 2**32 - 1), default=0, help="noise seed")
     ru.add_argument("--out-dir", default="out/run", help="folder for CSV and plots")
+    _add_timeout(ru)
     ru.set_defaults(handler="comparison.run_cmd")
 
     co = sub.add_parser(
@@ -232,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--every", type=V.integer(0, V.MAX_STEPS), default=5,
                     help="open-loop agreement on every k-th step (0: skip)")
     co.add_argument("--out-dir", default="out/compare", help="folder for plots and CSV")
+    _add_timeout(co)
     co.set_defaults(handler="comparison.compare")
 
     rp = sub.add_parser("report", help="one self-contained HTML report of the comparison tables and plots",

@@ -24,7 +24,9 @@ from vehicle.derived import rear_slip, yaw_rate_bound
 from vehicle.geometry import ACTUATORS, WHEELS
 from vehicle.plant_interface import Start, divergence
 
-from .controllers import make_controller
+from . import boundary
+from .boundary import Boundary, CallFailed
+from .controllers import check_controller, make_controller
 from .plants import make_plant
 
 BODY = ("v_y", "r", "phi", "phi_dot")
@@ -248,65 +250,30 @@ def ask(ctrl, x: np.ndarray, W: np.ndarray, ref: dict, actuation=None):
                      psi_ref=ref["psi_ref"], **extra)
 
 
-def run_closed_loop(scenario, controller="realtime", steps: int | None = None, noise: dict | None = None,
-                    plant_params=None, seed: int = 0, progress=None, plant=None) -> pd.DataFrame:
-    """Simulate a scenario in closed loop.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        From :func:`vehicle.scenarios.load_scenario`.
-    controller : str or object
-        A name of ``CONTROLLERS``, a user's ``module:attr``, or an object with the controller
-        interface (:mod:`comparison.controllers`).
-    steps : int, optional
-        Override the scenario's step count.
-    noise : dict, optional
-        Measurement noise standard deviations by plant state name (seeded).
-    plant_params : VehicleParams, optional
-        Plant vehicle differing from the controller's (model error; latstab plant).
-    progress : callable, optional
-        ``progress(done, total, label)``.
-    plant : str, dict or object, optional
-        The plant: a kind (``latstab``, ``commonroad-mb``, ...), a user's ``module:attr``, or an
-        object with the plant interface; default the scenario's ``[plant]``.
-
-    Returns
-    -------
-    DataFrame
-        Indexed by time [s]; see the module card.  ``.attrs["status"]`` is ``completed`` or
-        ``diverged`` (then ``diverged_at_step``, ``diverged_at_t`` and ``diverged_reason``: the
-        run ends at the first step whose measured state is not finite, spins or stalls).
-    """
-    sc = scenario
-    pp = plant_params or sc.vehicle
-    plant_obj = make_plant(sc, plant, plant_params)
+def _loop(sc, plant_obj, ctrl, steps, noise, seed, progress, guard, pw, cw, rows):
+    """The steps of :func:`run_closed_loop` (rows appended to ``rows``): (status, how it ended, last state)."""
     env = V.Environment(bank=sc.bank, hold_speed=sc.hold_speed)
-    ctrl = make_controller(controller, sc) if isinstance(controller, str) else controller
     p = sc.vehicle
     names = V.plant_states(p)
-    x_plant = plant_obj.reset(start_condition(sc), env)
+    x_plant = guard.call(pw, "reset", plant_obj.reset, start_condition(sc), env, check=boundary.start_state)
     W = initial_actuation(sc)
     refgen = ReferenceGenerator(sc)
     rng = np.random.default_rng(seed)
-    steps = steps or sc.steps
-    if not (isinstance(steps, (int, np.integer)) and steps >= 1):
-        raise ValueError(f"steps must be a positive integer, got {steps!r}")
-    rows = []
+    check_measured, check_step = boundary.measured(names), boundary.control_step(p)
+    shipped_plant = type(getattr(plant_obj, "inner", plant_obj)).__module__.startswith("vehicle.")
     r_max = yaw_rate_bound(p, sc.speed)
     status, diverged = "completed", {}
     for k in range(steps):
-        measured = dict(plant_obj.measure(x_plant))
+        guard.step = k
+        measured = guard.call(pw, "measure", plant_obj.measure, x_plant, check=check_measured)
         actuation = measured.pop("actuation", None)          # an actuated plant's actual positions
-        state = {key: float(v) for key, v in measured.items()}
+        state = {n: measured[n] for n in names}
         why = divergence(state)
+        if why and k == 0 and why.startswith("state not finite"):
+            raise CallFailed(pw, "measure", f"the start state (after reset) is {why.removeprefix('state ')}", k)
         if why:
             status, diverged = "diverged", {"diverged_at_step": k, "diverged_at_t": k * sc.dt, "diverged_reason": why}
             break
-        missing = [n for n in names if n not in state]
-        if missing:
-            raise ValueError(f"plant {plant_obj.name!r} does not report {missing}, which the {p.model} controller reads")
-        state = {n: state[n] for n in names}
         x = np.array([state[n] for n in names])
         ref = refgen(state)
         seen = x.copy()
@@ -322,9 +289,9 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                 seen[names.index(s)] += sd * rng.normal()
         if ref["bank"] != env.bank:      # the oval's bank changes along the track
             env = V.Environment(bank=ref["bank"], hold_speed=sc.hold_speed)
-        out = ask(ctrl, seen, W, ref, actuation)
-        W = np.asarray(out.command, float)
-        diag = plant_obj.report(x_plant, W, env)
+        out = guard.call(cw, "step", ask, ctrl, seen, W, ref, actuation, check=check_step)
+        W = out.command
+        diag = guard.call(pw, "report", plant_obj.report, x_plant, W, env, check=boundary.report)
         row = {"t": k * sc.dt, **state}
         row.update(dict(zip(ACTUATORS, W)))
         if actuation is not None:          # what the actuators do (behind lag, rate limit, dead time)
@@ -347,27 +314,141 @@ def run_closed_loop(scenario, controller="realtime", steps: int | None = None, n
                     "cost": out.cost})
         rows.append(row)
         try:
-            x_plant = plant_obj.step(x_plant, W, sc.dt, env)
-        except (ValueError, ArithmeticError) as exc:
+            x_plant = guard.call(pw, "step", plant_obj.step, x_plant, W, sc.dt, env, check=boundary.plant_state)
+        except CallFailed as exc:
+            if not (shipped_plant and isinstance(exc.original, (ValueError, ArithmeticError))):
+                raise
+            # latstab's and CommonRoad's plants refuse a state their integration cannot continue
             status = "diverged"
             diverged = {"diverged_at_step": k + 1, "diverged_at_t": (k + 1) * sc.dt,
-                        "diverged_reason": f"plant step failed: {exc}"}
+                        "diverged_reason": f"plant step failed: {exc.original}"}
             break
         if progress:
-            progress(k + 1, steps, f"{sc.name} {getattr(ctrl, 'name', controller)}")
-    if not rows:
-        raise ValueError(f"{sc.name}: the start state already diverges ({diverged.get('diverged_reason')})")
-    df = pd.DataFrame(rows).set_index("t")
+            progress(k + 1, steps, f"{sc.name} {getattr(ctrl, 'name', '')}")
+    return status, diverged, x_plant
+
+
+def _plant_label(sc, plant, obj) -> str:
+    """How messages name the plant: its kind or ``module:attr`` as given, else its name."""
+    if isinstance(plant, str):
+        return f"plant {plant!r}"
+    if isinstance(plant, dict):
+        return f"plant {plant.get('kind')!r}"
+    if plant is None:
+        return f"plant {sc.plant.get('kind')!r}"
+    inner = getattr(obj, "inner", obj)
+    return f"plant {getattr(inner, 'name', type(inner).__name__)!r}"
+
+
+def run_closed_loop(scenario, controller="realtime", steps: int | None = None, noise: dict | None = None,
+                    plant_params=None, seed: int = 0, progress=None, plant=None, call_timeout: float | None = None,
+                    on_stuck=None) -> pd.DataFrame:
+    """Simulate a scenario in closed loop.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        From :func:`vehicle.scenarios.load_scenario`.
+    controller : str or object
+        A name of ``CONTROLLERS``, a user's ``module:attr``, or an object with the controller
+        interface (:mod:`comparison.controllers`).
+    steps : int, optional
+        Override the scenario's step count.
+    noise : dict, optional
+        Measurement noise standard deviations by plant state name (seeded).
+    plant_params : VehicleParams, optional
+        Plant vehicle differing from the controller's (model error; latstab plant).
+    progress : callable, optional
+        ``progress(done, total, label)``.
+    plant : str, dict or object, optional
+        The plant: a kind (``latstab``, ``commonroad-mb``, ...), a user's ``module:attr``, or an
+        object with the plant interface; default the scenario's ``[plant]``.
+
+    call_timeout : float, optional
+        The time limit of each call into the plant or the controller [s] (default
+        :data:`comparison.boundary.DEFAULT_TIMEOUT`).
+    on_stuck : callable, optional
+        See :class:`comparison.boundary.Boundary` (a sweep worker's last resort).
+
+    Returns
+    -------
+    DataFrame
+        Indexed by time [s]; see the module card.  ``.attrs["status"]`` is ``completed``,
+        ``diverged`` (then ``diverged_at_step``, ``diverged_at_t`` and ``diverged_reason``: the
+        run ends at the first step whose measured state is not finite, spins or stalls) or
+        ``error`` (then ``error_at_step``, ``error_reason``, one line naming the plug-in, and
+        ``error_traceback``): a plant or controller call raised, ran past ``call_timeout`` or
+        returned something wrong (:mod:`comparison.boundary`).  The rows before it are kept.
+
+    Errors in the scenario, the plant's or controller's construction or their combination are
+    raised (ValueError, one line) before the first step.
+    """
+    sc = scenario
+    pp = plant_params or sc.vehicle
+    with Boundary(call_timeout, on_stuck) as guard:
+        plant_obj = make_plant(sc, plant, plant_params, boundary=guard)
+        ctrl = make_controller(controller, sc, boundary=guard) if isinstance(controller, str) else controller
+        if not isinstance(controller, str):
+            check_controller(ctrl, "controller")
+        steps = steps or sc.steps
+        if not (isinstance(steps, (int, np.integer)) and steps >= 1):
+            raise ValueError(f"steps must be a positive integer, got {steps!r}")
+        pw = _plant_label(sc, plant, plant_obj)
+        cw = f"controller {controller if isinstance(controller, str) else getattr(ctrl, 'name', type(ctrl).__name__)!r}"
+        rows, status, ended, x_plant = [], "completed", {}, None
+        try:
+            status, ended, x_plant = _loop(sc, plant_obj, ctrl, steps, noise, seed, progress, guard, pw, cw, rows)
+        except CallFailed as exc:
+            status = "error"
+            ended = {"error_at_step": exc.step, "error_reason": exc.line(), "error_traceback": exc.traceback_text}
+    p = sc.vehicle
+    names = V.plant_states(p)
+    if not rows and status == "diverged":
+        raise ValueError(f"{sc.name}: the start state already diverges ({ended.get('diverged_reason')})")
+    df = pd.DataFrame(rows).set_index("t") if rows else pd.DataFrame(index=pd.Index([], name="t", dtype=float))
     # where the last command leaves the car (the overtake's last checkpoint is passed there)
     final = None
     if status == "completed":
-        last = plant_obj.measure(x_plant)
-        final = {"t": steps * sc.dt, **{n: float(last[n]) for n in names}}
-    df.attrs.update({"final_state": final, "status": status, **diverged, "plant": plant_obj.name,
+        guard.step = steps
+        with guard:
+            try:
+                last = guard.call(pw, "measure", plant_obj.measure, x_plant, check=boundary.measured(names))
+                final = {"t": steps * sc.dt, **{n: float(last[n]) for n in names}}
+            except CallFailed as exc:
+                status = "error"
+                ended = {"error_at_step": steps, "error_reason": exc.line(), "error_traceback": exc.traceback_text}
+    df.attrs.update({"final_state": final, "status": status, **ended, "plant": getattr(plant_obj, "name", pw),
                      "scenario": sc.name, "controller": getattr(ctrl, "name", str(controller)),
                      "vehicle": p.name, "plant_vehicle": pp.name, "plant_tire": sc.plant_tire or pp.tire_model,
                      "versions": _versions()})
     return df
+
+
+def end_line(df: pd.DataFrame) -> str:
+    """How a run ended when it did not complete, in one line ("" when it completed)."""
+    a = df.attrs
+    if a.get("status") == "diverged":
+        return (f"DIVERGED at t = {a['diverged_at_t']:.2f} s (step {a['diverged_at_step']}): "
+                f"{a['diverged_reason']}")
+    if a.get("status") == "error":
+        return f"RUN ENDED: {a['error_reason']}"
+    return ""
+
+
+def write_error_log(trajs: dict, path) -> "Path | None":
+    """The tracebacks of runs that ended in an error (``{label: trajectory}``), into ``path``; None
+    (and nothing written) when none did."""
+    from pathlib import Path
+    failed = {k: df for k, df in trajs.items() if df.attrs.get("status") == "error"}
+    if not failed:
+        return None
+    path = Path(path)
+    with open(path, "w") as f:
+        for label, df in failed.items():
+            f.write(f"# {df.attrs.get('scenario')}, {label}: {df.attrs['error_reason']}\n")
+            f.write((df.attrs.get("error_traceback") or "(no traceback: the plug-in returned a wrong value)\n"))
+            f.write("\n")
+    return path
 
 
 @lru_cache(maxsize=1)

@@ -18,7 +18,7 @@ import pandas as pd
 from vehicle.geometry import WHEELS
 from vehicle.scenarios import load_scenario
 
-from .closed_loop import run_closed_loop
+from .closed_loop import end_line, run_closed_loop, write_error_log
 from .crosscheck import crosscheck
 from .metrics import closed_loop_cost, driven_xy, trajectory_metrics
 from .plotting import pyplot, save
@@ -27,7 +27,7 @@ from .tables import file_label, format_frame, write_csv
 
 
 def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), steps=None, agreement_every=5,
-                        progress=None, plant=None):
+                        progress=None, plant=None, call_timeout=None):
     """Closed loops of several controllers on one plant (default the scenario's); returns
     (metrics table, {name: trajectory}, agreement frame)."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
@@ -42,10 +42,10 @@ def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), ste
     for i, ctrl in enumerate(controllers):
         df = run_closed_loop(sc, ctrl, steps=n,
                              progress=(lambda d, t, l, i=i: progress(i * n + d, len(controllers) * n, l))
-                             if progress else None, plant=plant)
+                             if progress else None, plant=plant, call_timeout=call_timeout)
         trajs[ctrl] = df
         m = trajectory_metrics(df, sc)
-        m["closed_loop_cost"] = closed_loop_cost(df, sc)
+        m["closed_loop_cost"] = closed_loop_cost(df, sc) if not df.empty else float("nan")
         st = df.solve_time.iloc[1:] if len(df) > 1 else df.solve_time
         m.update({"solve_p50_ms": st.median() * 1e3, "solve_p99_ms": st.quantile(0.99) * 1e3,
                   "solve_max_ms": st.max() * 1e3})
@@ -135,7 +135,7 @@ def plot_comparison(sc, trajs: dict, out_dir: Path) -> list[Path]:
 COLUMNS = ["max_abs_e_y", "rms_e_y", "checkpoint_error_1", "checkpoint_error_2", "rms_yaw_error",
            "max_abs_alpha", "max_abs_RI", "violations_rear_slip", "worst_rear_slip", "violations_yaw_rate",
            "worst_yaw_rate", "violations_RI", "closed_loop_cost", "cost_ratio_vs_nmpc", "solve_p50_ms",
-           "solve_p99_ms", "solve_max_ms", "not_optimal", "run_status", "diverged_at_t"]
+           "solve_p99_ms", "solve_max_ms", "not_optimal", "run_status", "diverged_at_t", "error_at_step"]
 
 
 def run(args) -> int:
@@ -145,7 +145,8 @@ def run(args) -> int:
     out = output_dir(output_dir(args.out_dir, "--out-dir") / sc.name, "--out-dir")
     bar = Progress(f"compare {sc.name}")
     table, trajs, agreement = compare_controllers(sc, tuple(args.controllers), args.steps, args.every,
-                                                  progress=bar.update, plant=args.plant)
+                                                  progress=bar.update, plant=args.plant,
+                                                  call_timeout=args.call_timeout)
     bar.close()
     cols = [c for c in COLUMNS if c in table]
     plant_name = next(iter(trajs.values())).attrs["plant"]
@@ -154,9 +155,14 @@ def run(args) -> int:
         ok = agreement[(agreement.reference_status == "optimal") & (agreement.realtime_status == "optimal")]
         print(f"\nopen-loop agreement, realtime QP vs CFTOC on {len(agreement)} of the realtime run's problems: "
               f"max |du|/range {ok.du_scaled.max():.2e}, max cost gap {ok.cost_gap.max():.2e}")
-    paths = plot_comparison(sc, trajs, out)
+    ended = [end_line(df) for df in trajs.values() if df.attrs["status"] != "completed"]
+    if ended:
+        print("\n" + "\n".join(ended))
     write_csv(table, out / "metrics.csv")
     for name, df in trajs.items():
         write_csv(df, out / f"trajectory_{file_label(name)}.csv")
-    print(f"wrote {', '.join(str(p) for p in paths)}, metrics.csv and trajectory_*.csv in {out}")
-    return 0
+    log = write_error_log(trajs, out / "compare.log")
+    paths = plot_comparison(sc, {k: df for k, df in trajs.items() if not df.empty}, out)
+    print(f"wrote {', '.join(str(p) for p in paths)}, metrics.csv and trajectory_*.csv"
+          f"{', compare.log (tracebacks)' if log else ''} in {out}")
+    return 1 if any(df.attrs["status"] == "error" for df in trajs.values()) else 0

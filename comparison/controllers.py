@@ -221,8 +221,9 @@ def _reference_step(prob, sol, t0, params) -> ControlStep:
                        u_plan=sol.u, cost=sol.cost, message=message, flags=() if ok else ("failed",))
 
 
-def make_controller(kind: str, scenario):
-    """A controller for a scenario by name (see ``CONTROLLERS``) or a user's ``module:attr``."""
+def make_controller(kind: str, scenario, boundary=None):
+    """A controller for a scenario by name (see ``CONTROLLERS``) or a user's ``module:attr``
+    (its factory called inside ``boundary``, a :class:`comparison.boundary.Boundary`)."""
     p, s = scenario.vehicle, scenario.settings
     if kind == "realtime":
         return RealtimeController(p, s)
@@ -245,15 +246,47 @@ def make_controller(kind: str, scenario):
     if kind == "nmpc":
         return NMPCController(p, s, bank=scenario.bank, speed=scenario.speed)
     if ":" in kind:
+        from .boundary import Boundary
         from .plugins import load_object
         factory = load_object(kind, "controller")
-        try:
-            ctrl = factory(scenario)
-        except TypeError as exc:
-            raise ValueError(f"controller {kind!r}: calling it as {kind.partition(':')[2]}(scenario) failed: {exc}") from None
-        if not callable(getattr(ctrl, "step", None)):
-            raise ValueError(f"controller {kind!r}: {type(ctrl).__name__} has no step() (see comparison.controllers)")
+        _check_call(factory, 1, f"controller {kind!r}", f"{kind.partition(':')[2]}(scenario)")
+        guard = boundary or Boundary()
+        ctrl = guard.call(f"controller {kind!r}", "__init__ (the factory)", factory, scenario)
+        if ctrl is None:
+            raise ValueError(f"controller {kind!r}: {kind.partition(':')[2]}(scenario) returned None, not a controller")
+        check_controller(ctrl, f"controller {kind!r}")
         if not isinstance(getattr(ctrl, "name", None), str):
-            ctrl.name = kind
+            try:
+                ctrl.name = kind
+            except AttributeError:
+                pass
         return ctrl
     raise ValueError(f"unknown controller {kind!r}; choose from {CONTROLLERS}")
+
+
+def _check_call(fn, n_args: int, who: str, how: str, keywords=()) -> None:
+    """Refuse, before a run, a callable that cannot be called as the closed loop calls it."""
+    import inspect
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):         # a builtin without a signature: called as it is
+        return
+    try:
+        sig.bind(*range(n_args), **{k: 0 for k in keywords})
+    except TypeError as exc:
+        raise ValueError(f"{who}: it cannot be called as {how} ({exc}; its signature is {sig})") from None
+
+
+#: the keyword arguments the closed loop passes a controller's step (``actuation`` only where the plant
+#: reports it)
+STEP_KEYWORDS = ("bank", "kappa", "y_ref", "psi_ref")
+
+
+def check_controller(ctrl, who: str) -> None:
+    """Refuse an object that is not a controller (see the module card): no ``step``, or a ``step`` that
+    cannot take ``(x, W0, x_ref, bank=, kappa=, y_ref=, psi_ref=)``."""
+    step = getattr(ctrl, "step", None)
+    if not callable(step):
+        raise ValueError(f"{who}: {type(ctrl).__name__} has no step() (see comparison.controllers)")
+    _check_call(step, 3, who, "step(x, W0, x_ref, bank=, kappa=, y_ref=, psi_ref=) (see comparison.controllers)",
+                STEP_KEYWORDS)

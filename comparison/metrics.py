@@ -24,8 +24,12 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     ``final_y``, ``final_r`` [m, rad/s].  ``not_optimal`` counts solver steps
     that were not optimal.  A quantity the plant does not report (NaN columns, e.g.
     RI on a single-track plant) gives NaN figures: missing, never 0.  ``run_status``
-    is ``completed`` or ``diverged`` (then ``diverged_at_t`` [s]).
+    is ``completed``, ``diverged`` (then ``diverged_at_t`` [s]) or ``error`` (then ``error_at_step``: a
+    plant or controller call failed, :mod:`comparison.boundary`; the figures are of the steps before it,
+    and of none when it failed at the first).
     """
+    if df.empty or "r" not in df:
+        return _status(df, {})
     out = {}
     if scenario.reference["kind"] in ("checkpoints", "oval"):
         e = df.e_y.to_numpy()
@@ -66,9 +70,17 @@ def trajectory_metrics(df: pd.DataFrame, scenario) -> dict:
     out["final_y"] = float(df.y.iloc[-1])
     out["final_r"] = float(df.r.iloc[-1])
     out["not_optimal"] = int((df.status != "optimal").sum())
+    return _status(df, out)
+
+
+def _status(df: pd.DataFrame, out: dict) -> dict:
+    """``run_status`` and where the run ended, into ``out``."""
     out["run_status"] = df.attrs.get("status", "completed")
     if out["run_status"] == "diverged":
         out["diverged_at_t"] = float(df.attrs["diverged_at_t"])
+    if out["run_status"] == "error":
+        step = df.attrs.get("error_at_step")
+        out["error_at_step"] = int(step) if step is not None else -1
     return out
 
 

@@ -26,7 +26,7 @@ def plant_spec(scenario, plant=None) -> dict:
     return parse_plant(plant, "--plant", "--plant")
 
 
-def make_plant(scenario, plant=None, plant_params=None):
+def make_plant(scenario, plant=None, plant_params=None, boundary=None):
     """A plant object for a scenario (see the module card) behind the scenario's actuators
     (:class:`vehicle.actuators.ActuatedPlant` unless they are ideal); ``plant_params``: the plant's vehicle.
 
@@ -53,7 +53,7 @@ def make_plant(scenario, plant=None, plant_params=None):
         if math.isfinite(act.steer_rate_max):
             spec.setdefault("steering_rate_max", act.steer_rate_max)
         act = Actuators(steer_dead_time=act.steer_dead_time)
-    inner = _make_inner(scenario, spec, plant_params)
+    inner = _make_inner(scenario, spec, plant_params, boundary)
     _check_commands(inner, scenario)
     return inner if act.ideal else ActuatedPlant(inner, act, scenario.dt)
 
@@ -65,7 +65,7 @@ def _check_commands(plant, scenario) -> None:
     check_actuated(plant, ACTUATOR_CONFIGS[s.actuators], f"the scenario's controller (actuators = {s.actuators!r})")
 
 
-def _make_inner(scenario, spec, plant_params):
+def _make_inner(scenario, spec, plant_params, boundary=None):
     kind = spec["kind"]
     pp = plant_params or scenario.vehicle
     if kind == "latstab":
@@ -85,12 +85,19 @@ def _make_inner(scenario, spec, plant_params):
         opts = {k: v for k, v in spec.items() if k != "kind"}
         return CommonRoadPlant(kind, speed=scenario.speed, **opts)
     factory = load_object(kind, "plant")
-    try:
-        obj = factory(scenario, pp, **spec.get("options", {}))
-    except TypeError as exc:
-        raise ValueError(f"plant {kind!r}: calling it as {kind.partition(':')[2]}(scenario, vehicle, **options) "
-                         f"failed: {exc}") from None
+    from .boundary import Boundary
+    from .controllers import _check_call
+    options = spec.get("options", {})
+    _check_call(factory, 2, f"plant {kind!r}", f"{kind.partition(':')[2]}(scenario, vehicle, **options)",
+                tuple(options))
+    obj = (boundary or Boundary()).call(f"plant {kind!r}", "__init__ (the factory)", factory, scenario, pp,
+                                        **options)
+    if obj is None:
+        raise ValueError(f"plant {kind!r}: {kind.partition(':')[2]}(scenario, vehicle) returned None, not a plant")
     check_plant(obj, f"plant {kind!r}")
-    if not hasattr(obj, "name"):
-        obj.name = kind
+    if not isinstance(getattr(obj, "name", None), str):
+        try:
+            obj.name = kind
+        except AttributeError:
+            pass
     return obj

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import ACTUATORS
+from .geometry import ACTUATORS, STEER_RATE_LIMIT
 
 _STEER = np.array([i for i, a in enumerate(ACTUATORS) if a.startswith("steer_")])
 _TORQUE = np.array([i for i, a in enumerate(ACTUATORS) if a.startswith("torque_")])
@@ -61,8 +61,8 @@ class Actuators:
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0 <= v <= 1.0):
                 raise ValueError(f"actuators.{name} must be in [0, 1] s, got {v!r}")
         r = self.steer_rate_max
-        if not (isinstance(r, (int, float)) and not isinstance(r, bool) and r > 0 and not math.isnan(r)):
-            raise ValueError(f"actuators.steer_rate_max must be > 0 rad/s (inf: none), got {r!r}")
+        if not (isinstance(r, (int, float)) and not isinstance(r, bool) and (0 < r <= STEER_RATE_LIMIT or r == math.inf)):
+            raise ValueError(f"actuators.steer_rate_max must be in (0, {STEER_RATE_LIMIT:g}] rad/s (inf: none), got {r!r}")
 
     @property
     def ideal(self) -> bool:

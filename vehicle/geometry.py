@@ -42,3 +42,9 @@ def corner_to_cog_matrix(p) -> np.ndarray:
     L = np.array(cols).T.copy()
     L.setflags(write=False)
     return L
+
+
+#: The largest road-wheel steering rate any table accepts [rad/s]: ``[actuators] steer_rate_max``, a
+#: CommonRoad ``[plant] steering_rate_max``, the controller's ``steer_rate_max`` and a sweep's values of
+#: them (one rule wherever the value is given).  Road cars reach about 1 rad/s at the road wheel.
+STEER_RATE_LIMIT = 10.0

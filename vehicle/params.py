@@ -56,6 +56,8 @@ _NUMERIC_FIELDS = ("m", "m_s", "l_f", "l_r", "t_f", "t_r", "h_u", "I_zz", "R_w",
                    "mu_x", "mu_y", "pacejka_C", "pacejka_E", "Q_max", "Q_min", "delta_max", "RI_max", "lambda_max",
                    "alpha_max", "alpha_front_max", "k_us_d")
 _INERTIA = "I_xx"
+#: The largest ratio of the axles' cornering stiffness (per tire) a vehicle may have, either way
+AXLE_STIFFNESS_RATIO = 10.0
 #: the roll suspension: k_phi/c_phi, or the spring-damper k_s/b_s/l_s
 _ROLL_FORMS = ("k_phi", "c_phi", "k_s", "b_s", "l_s")
 #: The CoG and roll-axis heights: a file gives two of the three, each as what it is.
@@ -171,6 +173,11 @@ class VehicleParams:
                 _check_value(where, name, getattr(self, name))
         if (self.C_alpha_f is None) != (self.C_alpha_r is None):
             raise VehicleFileError(where, "C_alpha_f", "give both C_alpha_f and C_alpha_r, or neither")
+        if self.C_alpha_f is not None and not (1 / AXLE_STIFFNESS_RATIO <= self.C_alpha_f / self.C_alpha_r
+                                                <= AXLE_STIFFNESS_RATIO):
+            raise VehicleFileError(where, "C_alpha_f", f"C_alpha_f / C_alpha_r = {self.C_alpha_f / self.C_alpha_r:.4g} "
+                                   f"({self.C_alpha_f:g} / {self.C_alpha_r:g} N/rad): a car's axles differ by a factor "
+                                   f"of 2 at most; must be within [1/{AXLE_STIFFNESS_RATIO:g}, {AXLE_STIFFNESS_RATIO:g}]")
         for name in ("I_xx_roll", "k_phi", "h_s"):
             _check_value(where, name, getattr(self, name))
         _check_value(where, "h_ra", self.h_ra)

@@ -32,7 +32,7 @@ from .derived import (check_speed, friction_circle_torque, rollover_coefficients
 from .discretize import METHODS, discretize, discretize_held, propagate
 from .disturbance import (DISTURBANCE_NOISE, MEASUREMENT_NOISE, POSE, STATE_NOISE, disturbance_columns,
                           roll_sign_of)
-from .geometry import ACTUATORS, WHEELS
+from .geometry import ACTUATORS, STEER_RATE_LIMIT, WHEELS
 from .models import (VARIANTS, ACTUATOR_CONFIGS, actuator_matrix, linear_model, model_state, model_structure,
                      operating_point)
 from .models import vhs
@@ -221,8 +221,8 @@ class MPCSettings:
         if not (self.slack_quadratic >= 0 and math.isfinite(self.slack_quadratic)):
             raise SettingsError(f"slack_quadratic must be >= 0, got {self.slack_quadratic!r}")
         r = self.steer_rate_max
-        if r is not None and not (isinstance(r, (int, float)) and not isinstance(r, bool) and 0 < r <= 100):
-            raise SettingsError(f"steer_rate_max must be in (0, 100] rad/s (or absent), got {r!r}")
+        if r is not None and not (isinstance(r, (int, float)) and not isinstance(r, bool) and 0 < r <= STEER_RATE_LIMIT):
+            raise SettingsError(f"steer_rate_max must be in (0, {STEER_RATE_LIMIT:g}] rad/s (or absent), got {r!r}")
         w = self.steer_rate_weight
         if not (isinstance(w, (int, float)) and not isinstance(w, bool) and 0 <= w <= 1e12):
             raise SettingsError(f"steer_rate_weight must be in [0, 1e12], got {w!r}")

@@ -55,6 +55,7 @@ from .datafiles import read_toml, shipped
 from .models import ACTUATOR_CONFIGS
 from .params import VehicleFileError, VehicleParams, load_vehicle
 from .problem import MPCSettings, SettingsError, decision_map, paper_settings
+from .geometry import STEER_RATE_LIMIT
 from .schemas import ScenarioFile, validate
 PLANT_TIRES = ("dugoff", "dugoff_small_angle", "pacejka", "linear")
 
@@ -279,7 +280,8 @@ _PLANT_OPTIONS = {
                 "engine": (str, lambda v: v in PLANT_ENGINES, f"must be one of {PLANT_ENGINES}")},
     "commonroad": {"vehicle": (str, lambda v: v in CR_VEHICLES, f"must be one of {', '.join(CR_VEHICLES)}"),
                    "steer_time_constant": (float, lambda v: 1e-3 <= v <= 1.0, "must be in [0.001, 1] s"),
-                   "steering_rate_max": (float, lambda v: 0 < v <= 10, "must be in (0, 10] rad/s"),
+                   "steering_rate_max": (float, lambda v: 0 < v <= STEER_RATE_LIMIT,
+                                         f"must be in (0, {STEER_RATE_LIMIT:g}] rad/s"),
                    "speed_gain": (float, lambda v: 0 < v <= 50, "must be in (0, 50] 1/s"),
                    "settle_time": (float, lambda v: 0 <= v <= 30, "must be in [0, 30] s")},
 }

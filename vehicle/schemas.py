@@ -24,6 +24,8 @@ from typing import Annotated, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
+from .geometry import STEER_RATE_LIMIT
+
 #: Closed loops longer than this are a typo, not a run (1000 s at the Dallara's 0.05 s).
 MAX_STEPS = 20000
 
@@ -232,7 +234,7 @@ class ControllerTable(Strict):
     constraint_margin: Annotated[float, Field(ge=0.0, lt=0.5)] = None
     slack_penalty: Annotated[float, Field(gt=0.0, le=1e12)] = None
     slack_quadratic: Annotated[float, Field(ge=0.0, le=1e6)] = None
-    steer_rate_max: Annotated[float, Field(gt=0.0, le=100.0)] = None
+    steer_rate_max: Annotated[float, Field(gt=0.0, le=STEER_RATE_LIMIT)] = None
     steer_rate_weight: Annotated[float, Field(ge=0.0, le=1e12)] = None
     dead_time: Annotated[float, Field(ge=0.0, le=1.0)] = None
     steer_time_constant: Annotated[float, Field(ge=0.0, le=1.0)] = None
@@ -311,7 +313,7 @@ class ActuatorsTable(Strict):
     """``[actuators]``: steering servo and wheel-torque lag (:class:`vehicle.actuators.Actuators`)."""
 
     steer_time_constant: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
-    steer_rate_max: Annotated[float, Field(gt=0.0, le=100.0)] = None
+    steer_rate_max: Annotated[float, Field(gt=0.0, le=STEER_RATE_LIMIT)] = None
     steer_dead_time: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
     torque_time_constant: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
 
