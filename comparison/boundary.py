@@ -136,8 +136,8 @@ def _fire(signum, frame):
 class Boundary:
     """Calls into plug-ins with a time limit and checked returns (see the module card).
 
-    ``timeout``: the limit of each call [s]; ``on_stuck``: called (no arguments, in another
-    thread) when a call outside the main thread is still blocked ``GRACE`` seconds past it.
+    ``timeout``: the limit of each call [s]; ``on_stuck``: called with the :class:`CallFailed` (in
+    another thread) when a call outside the main thread is still blocked ``GRACE`` seconds past it.
     Use it as a context manager: in the main thread it holds SIGALRM's handler while open."""
 
     def __init__(self, timeout: float | None = None, on_stuck=None):
@@ -174,7 +174,11 @@ class Boundary:
                 finally:
                     signal.setitimer(signal.ITIMER_REAL, 0.0)
             else:
-                token = _WATCHDOG.arm(self.timeout, self.on_stuck)
+                stuck = None if self.on_stuck is None else (
+                    lambda: self.on_stuck(CallFailed(who, member, f"no answer within {self.timeout:g} s "
+                                                     "(--call-timeout); it could not be stopped", step, True)))
+                step = self.step
+                token = _WATCHDOG.arm(self.timeout, stuck)
                 try:
                     value = fn(*args, **kwargs)
                 finally:

@@ -183,5 +183,5 @@ def metric_columns(scenarios) -> dict:
         cols[f"violations_{name}"] = cols[f"worst_{name}"] = "float"
     cols.update({"max_wheel_slip": "float", "violations_wheel_slip": "float", "worst_wheel_slip": "float",
                  "binding_constraint": "str", "final_y": "float", "final_r": "float", "not_optimal": "float",
-                 "run_status": "str", "diverged_at_t": "float"})
+                 "run_status": "str", "diverged_at_t": "float", "error_at_step": "float"})
     return cols

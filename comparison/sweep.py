@@ -42,7 +42,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 from pathlib import Path
 
 from typing import Annotated, Union
@@ -103,10 +102,15 @@ def _key_type(path, key):
         return Annotated[str, Field(min_length=1)]
     if key == "plant":
         return Annotated[str, Field(min_length=1)]
+    if key.startswith(PLANT_OPTIONS) and len(key) > len(PLANT_OPTIONS):
+        name = key[len(PLANT_OPTIONS):]
+        if not name.isidentifier():
+            raise SweepFileError(path, key, f"{name!r} is not a keyword argument name")
+        return Union[Annotated[float, Field(allow_inf_nan=False)], int, bool, str]
     kind, _, name = key.partition(".")
     if kind not in _KEY_KINDS or not name:
-        raise SweepFileError(path, key, "keys are scenario, plant, run.<field>, controller.<setting> or "
-                                        "model_error.<vehicle field>")
+        raise SweepFileError(path, key, "keys are scenario, plant, plant.options.<keyword>, run.<field>, "
+                                        "controller.<setting> or model_error.<vehicle field>")
     if kind == "run":
         if name not in RUN_KEYS:
             raise SweepFileError(path, key, f"unknown run field{suggest(name, RUN_KEYS)}; known: {list(RUN_KEYS)}")
@@ -146,6 +150,17 @@ def _flatten(path, table: dict, where: str) -> dict:
     one key given both ways is refused."""
     out = {}
     for key, value in table.items():
+        if key == "plant" and isinstance(value, dict):         # plant.options.<name> dotted
+            opts = value.get("options")
+            if set(value) != {"options"} or not isinstance(opts, dict):
+                raise SweepFileError(path, f"{where}.plant", "a table under plant holds options only "
+                                                             "(plant.options.<keyword>)")
+            for sub_key, v in opts.items():
+                flat = PLANT_OPTIONS + sub_key
+                if flat in out:
+                    raise SweepFileError(path, f"{where}.{flat}", "given twice (quoted and dotted)")
+                out[flat] = v
+            continue
         if isinstance(value, dict) and key in _KEY_KINDS:
             for sub, v in value.items():
                 flat = f"{key}.{sub}"
@@ -171,6 +186,52 @@ def _check_plant(path, key, value):
         parse_plant(value, path, key)
     except ScenarioFileError as exc:
         raise SweepFileError(path, key, exc.reason) from None
+    if ":" in value:              # a user's plant is imported now, as a user's controller is
+        from .plugins import PluginError, load_object
+        try:
+            load_object(value, "plant")
+        except PluginError as exc:
+            raise SweepFileError(path, key, str(exc)) from None
+
+
+#: a sweep key of a user's plant's keyword arguments: ``plant.options.<name>``
+PLANT_OPTIONS = "plant.options."
+
+
+def plugin_sha(specs) -> str:
+    """A hash of the source files of the modules that the ``module:attr`` specs among ``specs`` name
+    ("" when none does): an edited plug-in makes new runs, as an edited scenario file does."""
+    import importlib.util
+    digest, any_ = hashlib.sha1(), False
+    for spec in sorted({s for s in specs if isinstance(s, str) and ":" in s}):
+        module = spec.partition(":")[0]
+        try:
+            found = importlib.util.find_spec(module)
+        except (ImportError, ValueError):
+            found = None
+        origin = getattr(found, "origin", None)
+        digest.update(spec.encode())
+        if origin and Path(origin).is_file():
+            digest.update(Path(origin).read_bytes())
+        any_ = True
+    return digest.hexdigest()[:12] if any_ else ""
+
+
+def run_plant(params: dict, sc):
+    """The plant of a run as ``run_closed_loop`` takes it: the kind (or None: the scenario's), or with
+    ``plant.options.*`` keys a table ``{"kind", "options"}`` (the scenario's options updated)."""
+    options = {k[len(PLANT_OPTIONS):]: v for k, v in params.items() if k.startswith(PLANT_OPTIONS)}
+    kind = params.get("plant")
+    if not options:
+        return kind
+    base = dict(sc.plant)
+    kind = kind or base.get("kind")
+    if not (isinstance(kind, str) and ":" in kind):
+        raise ValueError(f"{PLANT_OPTIONS}*: keyword arguments of a user's plant (module:attr); the plant here is "
+                         f"{kind!r}")
+    merged = dict(base.get("options", {})) if base.get("kind") == kind else {}
+    merged.update(options)
+    return {"kind": kind, "options": merged}
 
 
 def _scenario_ref(path, where: str, name: str):
@@ -206,10 +267,8 @@ def load_sweep(path, plant: str | None = None) -> dict:
         p = Path(str(resources.files("latstab_data"))) / "sweeps" / f"{path}.toml"
     if not p.is_file():
         raise SweepFileError(p, None, "file not found")
-    try:
-        raw = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepFileError(p, None, f"not valid TOML: {exc}") from None
+    from vehicle.datafiles import parse_toml
+    raw = parse_toml(p, SweepFileError)
     top = validate(_SweepTop, raw, p, SweepFileError)
     from .controllers import CONTROLLERS
     for i, c in enumerate(top.controllers):
@@ -288,6 +347,10 @@ def load_sweep(path, plant: str | None = None) -> dict:
         for ctrl in top.controllers:
             params = {"scenario": base_ref, **fixed, **design, "controller": ctrl, "steps": top.steps}
             params["scenario_sha"] = scenarios[params["scenario"]][0]
+            sc_plant = scenarios[params["scenario"]][1].plant.get("kind")
+            code = plugin_sha([ctrl, params.get("plant") or sc_plant])
+            if code:
+                params["plugin_sha"] = code
             runs.append({"run_id": run_id(params), **params})
     ids = [r["run_id"] for r in runs]
     if len(set(ids)) != len(ids):
@@ -311,7 +374,7 @@ def apply_params(params: dict, sc=None):
     run_changes, ctrl_changes, plant_scale = {}, {}, {}
     for key, val in params.items():
         kind, dot, name = key.partition(".")
-        if not dot:  # run_id, scenario, scenario_sha, controller, steps, plant
+        if not dot or key.startswith(PLANT_OPTIONS):  # run_id, scenario, scenario_sha, controller, steps, plant
             continue
         if kind == "run":
             run_changes[name] = float(val) if name != "plant_tire" else val
@@ -348,44 +411,82 @@ def apply_params(params: dict, sc=None):
             raise ValueError(f"model_error: changes the latstab plant's vehicle; the plant here is {kind}")
         if {"mu_scale", "plant_tire"} & set(run_changes):
             raise ValueError(f"run.mu_scale and run.plant_tire apply to the latstab plant; the plant here is {kind}")
-    if params.get("plant") is not None and ":" not in str(params["plant"]):
-        make_plant(sc, params["plant"], plant)          # a kind that cannot drive this scenario fails here
+    spec = run_plant(params, sc)
+    if spec is not None and ":" not in str(spec if isinstance(spec, str) else spec["kind"]):
+        make_plant(sc, spec, plant)          # a kind that cannot drive this scenario fails here
+    elif isinstance(spec, dict):             # a user's plant: its options as it will be called
+        from .controllers import _check_call
+        from .plugins import load_object
+        factory = load_object(spec["kind"], "plant")
+        _check_call(factory, 2, f"plant {spec['kind']!r}", "attr(scenario, vehicle, **options)", tuple(spec["options"]))
     return sc, plant
 
 
-def execute_run(params: dict, with_trajectory: bool = False):
+def execute_run(params: dict, with_trajectory: bool = False, call_timeout: float | None = None, out=None):
     """Run one closed loop and return its row (parameters, metrics, status).  Never raises.
 
-    With ``with_trajectory`` returns ``(row, trajectory DataFrame or None)``.
+    With ``with_trajectory`` returns ``(row, trajectory DataFrame or None)``.  ``call_timeout``: the
+    limit of each call into the plant or controller [s] (:mod:`comparison.boundary`); ``out``: the
+    sweep's folder, where a run that ended in an error leaves its traceback (``_logs/<run_id>.log``)
+    and a call that could not be stopped its reason, before its worker ends itself.
     """
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     row = dict(params)
     t0 = time.perf_counter()
     df = None
+    stuck_file = Path(out) / f".stuck-{params['run_id']}" if out is not None and "run_id" in params else None
+    if stuck_file is not None and stuck_file.is_file():
+        # this run's call hung in C past its limit and its worker ended itself; not again
+        row.update(_stuck(stuck_file))
+        row[TIMING_PREFIX + "run_s"] = 0.0
+        return (row, None) if with_trajectory else row
+
+    def on_stuck(err):
+        if stuck_file is not None:
+            stuck_file.write_text(json.dumps({"error": err.line() + "; its worker was ended", "step": err.step}))
+        os._exit(70)                   # the thread cannot be stopped: the nanny starts a new worker
     try:
         from .closed_loop import run_closed_loop
         from .metrics import trajectory_metrics
         sc, plant = apply_params(params)
         df = run_closed_loop(sc, params["controller"], steps=params["steps"], plant_params=plant,
-                             plant=params.get("plant"))
+                             plant=run_plant(params, sc), call_timeout=call_timeout, on_stuck=on_stuck)
         row.update(trajectory_metrics(df, sc))
-        # RI counts where the plant reports it (NaN: a single-track plant has no roll)
-        ri_ok = bool(np.isnan(row["violations_RI"]) or row["violations_RI"] == 0)
-        row["within_margins"] = bool(row["violations_rear_slip"] == 0 and ri_ok and row["max_abs_alpha"] <= 0.1
-                                     and row["not_optimal"] == 0)
-        row[TIMING_PREFIX + "step_p50_ms"] = float(df.step_time.median() * 1e3)
-        row[TIMING_PREFIX + "step_max_ms"] = float(df.step_time.max() * 1e3)
+        if not df.empty:           # (an error at the first step leaves no figures)
+            # RI counts where the plant reports it (NaN: a single-track plant has no roll)
+            ri_ok = bool(np.isnan(row["violations_RI"]) or row["violations_RI"] == 0)
+            row["within_margins"] = bool(row["violations_rear_slip"] == 0 and ri_ok and row["max_abs_alpha"] <= 0.1
+                                         and row["not_optimal"] == 0)
+            row[TIMING_PREFIX + "step_p50_ms"] = float(df.step_time.median() * 1e3)
+            row[TIMING_PREFIX + "step_max_ms"] = float(df.step_time.max() * 1e3)
         row["status"], row["error"] = "ok", ""
         if df.attrs["status"] == "diverged":
             row["status"] = "diverged"
             row["error"] = f"diverged at t = {df.attrs['diverged_at_t']:.2f} s: {df.attrs['diverged_reason']}"
+        if df.attrs["status"] == "error":
+            row["status"], row["error"] = "error", df.attrs["error_reason"]
+            if out is not None and df.attrs.get("error_traceback"):
+                logs = Path(out) / "_logs"
+                logs.mkdir(exist_ok=True)
+                (logs / f"{params['run_id']}.log").write_text(f"# {df.attrs['error_reason']}\n"
+                                                              f"{df.attrs['error_traceback']}")
     except Exception as exc:  # noqa: BLE001 - a failed run is a row, never the end of the sweep
         row["status"], row["error"] = "error", f"{type(exc).__name__}: {exc}"
     row[TIMING_PREFIX + "run_s"] = time.perf_counter() - t0
     if with_trajectory:
         return row, df
     return row
+
+
+def _stuck(path: Path) -> dict:
+    """The row fields of a run whose call could not be stopped (the note its worker left at ``path``)."""
+    try:
+        note = json.loads(path.read_text())
+        return {"status": "error", "error": str(note["error"]), "run_status": "error",
+                "error_at_step": float(note["step"]) if note.get("step") is not None else None}
+    except (ValueError, KeyError, OSError):
+        return {"status": "error", "error": "a call could not be stopped; its worker was ended"}
 
 
 def write_manifest(out: Path, spec: dict) -> None:
@@ -514,7 +615,7 @@ def default_start_method() -> str:
 
 
 def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = None, progress=None,
-              trajectories: bool = False, start_method: str | None = None) -> dict:
+              trajectories: bool = False, start_method: str | None = None, call_timeout: float | None = None) -> dict:
     """Expand, skip what is done, run the rest on Dask, write rows as they arrive.
 
     ``trajectories`` also keeps each run's closed-loop DataFrame as
@@ -522,6 +623,10 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
     implies its trajectory).  ``start_method`` is how a LocalCluster's workers start
     (:data:`comparison.names.START_METHODS`, default :func:`default_start_method`); a forked worker
     already holds the modules a run needs, which are imported here first.
+
+    ``call_timeout``: the limit of each call into a run's plant or controller [s]
+    (:mod:`comparison.boundary`).  SIGTERM ends the sweep as Ctrl-C does (a KeyboardInterrupt: the
+    rows written stay, a rerun resumes).
 
     Returns counts: ``{"total", "skipped", "ran", "errors", "diverged"}``.
     """
@@ -556,7 +661,8 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
                 stack.enter_context(threadpool_limits(limits=1))
                 # the first run here: every worker then starts with what it built (the compiled plant
                 # and kernel loaded, the trims of its road), instead of each building them again
-                _record(execute_run(todo[0], trajectories), out, schema, counts, progress, trajectories)
+                _record(execute_run(todo[0], trajectories, call_timeout, str(out)), out, schema, counts, progress,
+                        trajectories)
                 todo = todo[1:]
                 if not todo:
                     return counts
@@ -564,14 +670,63 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
             # read whenever a nanny starts its worker: at start-up and at a restart after a kill
             stack.enter_context(dask.config.set({"distributed.worker.multiprocessing-method": method}))
             with _ctrl_c_deferred():
-                cluster = stack.enter_context(LocalCluster(
-                    # the scheduler's HTTP server always starts (None means the default 8787, and a
-                    # warning whenever another cluster holds it): a free local port instead
-                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
-                    host="127.0.0.1", silence_logs=40))
+                cluster = stack.enter_context(_start_cluster(LocalCluster, n))
                 client = stack.enter_context(Client(cluster))
-        _collect(client, todo, out, schema, counts, progress, trajectories)
+        _collect(client, todo, out, schema, counts, progress, trajectories, call_timeout)
     return counts
+
+
+#: how many times a LocalCluster is started before its failure is the sweep's
+CLUSTER_STARTS = 3
+
+
+def _start_cluster(LocalCluster, n: int):
+    """A LocalCluster of ``n`` worker processes; a worker lost while it starts (killed, out of memory:
+    ``Nanny failed to start``) is a new start, up to :data:`CLUSTER_STARTS` in all."""
+    for attempt in range(1, CLUSTER_STARTS + 1):
+        try:
+            # the scheduler's HTTP server always starts (None means the default 8787, and a
+            # warning whenever another cluster holds it): a free local port instead
+            return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                                host="127.0.0.1", silence_logs=40)
+        except (RuntimeError, OSError, TimeoutError) as exc:
+            if attempt == CLUSTER_STARTS:
+                raise ValueError(f"the local Dask cluster did not start in {CLUSTER_STARTS} tries: "
+                                 f"{' '.join(str(exc).split())}") from None
+            print(f"the local Dask cluster did not start ({' '.join(str(exc).split())}); starting it again",
+                  file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def _sigterm_as_ctrl_c():
+    """SIGINT and SIGTERM to the sweep's process end it as Ctrl-C does (a KeyboardInterrupt: the rows
+    written stay, and it says how to resume).  SIGINT is taken even where the process was started with
+    it ignored (a background job of a shell without job control: ``kill -INT`` was then lost and the
+    sweep ran to its end); SIGTERM (``kill``, a job scheduler's stop) would end it without a word."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    here = os.getpid()
+    previous = {}
+
+    def stop(signum, frame):
+        if os.getpid() != here:      # a worker forked from this process: as the signal was before
+            before = previous[signum]
+            if callable(before):
+                return before(signum, frame)
+            if before == signal.SIG_IGN:
+                return None
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return None
+        raise KeyboardInterrupt
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, stop)
+    try:
+        yield
+    finally:
+        for sig, before in previous.items():
+            signal.signal(sig, before)
 
 
 @contextlib.contextmanager
@@ -591,7 +746,8 @@ def _ctrl_c_deferred():
         raise KeyboardInterrupt
 
 
-def _collect(client, todo: list, out: Path, schema, counts: dict, progress, trajectories: bool) -> None:
+def _collect(client, todo: list, out: Path, schema, counts: dict, progress, trajectories: bool,
+             call_timeout: float | None = None) -> None:
     """Submit the runs to ``client`` and write each row as it arrives (counting into ``counts``)."""
     from dask.distributed import as_completed
     # runs of one scenario and one set of run.* values (speed, bank, friction) share their road's trims:
@@ -604,14 +760,16 @@ def _collect(client, todo: list, out: Path, schema, counts: dict, progress, traj
         g = groups.setdefault(json.dumps([r.get("scenario")] + sorted((k, str(v)) for k, v in r.items()
                                                                       if k.startswith("run."))), len(groups))
         where = {"workers": [workers[g % len(workers)]], "allow_other_workers": True} if workers else {}
-        futures.append(client.submit(execute_run, r, trajectories, key=f"run-{r['run_id']}", pure=False, retries=2,
-                                     **where))
+        futures.append(client.submit(execute_run, r, trajectories, call_timeout, str(out), key=f"run-{r['run_id']}",
+                                     pure=False, retries=2, **where))
     for fut in as_completed(futures):
         try:
             result = fut.result()
         except Exception as exc:  # noqa: BLE001 - a lost task still gets its row
             params = next(r for r in todo if f"run-{r['run_id']}" == fut.key)
-            row = {**params, "status": "error", "error": f"{type(exc).__name__}: {exc}"}
+            stuck = out / f".stuck-{params['run_id']}"
+            row = {**params, **(_stuck(stuck) if stuck.is_file() else
+                                {"status": "error", "error": f"{type(exc).__name__}: {exc}"})}
             result = (row, None) if trajectories else row
         _record(result, out, schema, counts, progress, trajectories)
 
@@ -637,8 +795,10 @@ def run(args) -> int:
     bar = Progress(f"sweep {spec['name']}")
     t0 = time.perf_counter()
     try:
-        counts = run_sweep(spec, args.out, args.scheduler, args.workers, progress=bar.update,
-                           trajectories=args.trajectories, start_method=args.start_method)
+        with _sigterm_as_ctrl_c():
+            counts = run_sweep(spec, args.out, args.scheduler, args.workers, progress=bar.update,
+                               trajectories=args.trajectories, start_method=args.start_method,
+                               call_timeout=args.call_timeout)
     except KeyboardInterrupt:
         bar.close()
         done = len(done_ids(Path(args.out)) & {r["run_id"] for r in spec["runs"]})

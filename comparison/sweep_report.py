@@ -57,7 +57,7 @@ BINS = 5
 #: outcomes, in the order the tables and plots give them, with their colours
 OUTCOMES = {"within margins": "#2a9d3a", "outside margins": "#f0a020", "diverged": "#d62728", "error": "#333333"}
 #: columns of a row that are not parameters
-NOT_PARAMETERS = {"run_id", "scenario_sha", "status", "error", "run_status", "diverged_at_t", "within_margins",
+NOT_PARAMETERS = {"run_id", "scenario_sha", "plugin_sha", "error_at_step", "status", "error", "run_status", "diverged_at_t", "within_margins",
                   "binding_constraint"}
 #: the cache of rows already read, inside the results folder (a leading _ keeps it out of the dataset)
 CACHE = "_report_cache.parquet"

@@ -27,7 +27,22 @@ def read_toml(name_or_path, folder: str, what: str, error) -> tuple[dict, Path]:
             raise error(path, None, f"no shipped {what} {text!r}; known: {shipped(folder)}")
     if not path.is_file():
         raise error(path, None, "file not found")
+    return parse_toml(path, error), path
+
+
+def parse_toml(path: Path, error) -> dict:
+    """A TOML file's tables; ``error(path, None, reason)`` for text that is not UTF-8, not TOML, or
+    nested deeper than a data file can be."""
     try:
-        return tomllib.loads(path.read_text()), path
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(path, None, f"not UTF-8 text (TOML files are UTF-8): byte 0x{exc.object[exc.start]:02x} at "
+                                f"position {exc.start}") from None
+    except OSError as exc:
+        raise error(path, None, f"cannot be read ({exc.strerror or exc})") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(path, None, f"not valid TOML: {exc}") from None
+    except RecursionError:
+        raise error(path, None, "not valid TOML here: its arrays or tables are nested too deeply") from None

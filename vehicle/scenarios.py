@@ -176,6 +176,12 @@ def parse_scenario(raw: dict, path) -> Scenario:
             raise
         raise ScenarioFileError(path, "vehicle", f"{exc.reason} ({exc.path})") from None
     if doc.vehicle_changes:
+        own = {f.name for f in fields(VehicleParams)}
+        for k in doc.vehicle_changes:
+            if k not in own:
+                raise ScenarioFileError(path, f"vehicle_changes.{k}", "a vehicle file's field that is not one parameter "
+                                        "(it is converted as the file states it: the roll inertia about its axis, the "
+                                        "heights two of three); change it in a copy of the vehicle file")
         try:
             vehicle = vehicle.replace(**{k: float(v) for k, v in doc.vehicle_changes.items()})
         except ValueError as exc:

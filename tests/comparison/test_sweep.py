@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -140,8 +141,12 @@ def test_failing_run_is_a_row_not_the_end(tmp_path, monkeypatch):
     (tmp_path / "boom.py").write_text(
         "from comparison.user_example import BicyclePlant\n\n"
         "class Boom(BicyclePlant):\n"
+        "    calls = 0\n"
         "    def step(self, state, command, dt, env=None):\n"
-        "        raise RuntimeError('boom')\n")
+        "        self.calls += 1\n"
+        "        if self.calls == 3:\n"
+        "            raise RuntimeError('boom')\n"
+        "        return super().step(state, command, dt, env)\n")
     # the plugin's folder on the path of this process and of the workers it starts (not a chdir: the
     # workers of a mutation run find their configuration in the working directory)
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -152,8 +157,11 @@ def test_failing_run_is_a_row_not_the_end(tmp_path, monkeypatch):
     rows = read_results(tmp_path / "o").set_index("plant")
     assert counts["errors"] == 1 and rows.loc["boom:Boom", "status"] == "error" and "boom" in rows.loc["boom:Boom", "error"]
     assert rows.loc["latstab", "status"] == "ok"
-    # one schema for every part: the error row's metrics are null, not missing columns
-    assert rows.loc["boom:Boom", "rms_e_y"] != rows.loc["boom:Boom", "rms_e_y"]
+    # the figures of the steps before the error, with where it ended; one schema for every part
+    assert rows.loc["boom:Boom", "error_at_step"] == 2 and rows.loc["boom:Boom", "run_status"] == "error"
+    assert "at step 2 in plant 'boom:Boom'.step" in rows.loc["boom:Boom", "error"]
+    assert np.isfinite(rows.loc["boom:Boom", "rms_e_y"]) and rows.loc["latstab", "error_at_step"] != rows.loc["latstab", "error_at_step"]
+    assert "RuntimeError: boom" in next((tmp_path / "o" / "_logs").glob("*.log")).read_text()
     whole = pd.read_parquet(tmp_path / "o")
     assert {"rms_e_y", "max_abs_RI", "within_margins"} <= set(whole.columns) and len(whole) == 2
 
