@@ -23,7 +23,7 @@ from .crosscheck import crosscheck
 from .metrics import closed_loop_cost, driven_xy, trajectory_metrics
 from .plotting import pyplot, save
 from .stability import preflight
-from .tables import file_label, format_frame, write_csv
+from .tables import check_outputs, file_label, format_frame, write_csv
 
 
 def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), steps=None, agreement_every=5,
@@ -59,6 +59,9 @@ def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), ste
     if agreement_every:
         agreement, _ = crosscheck(sc, steps=n, every=agreement_every, plant=plant)
     return table, trajs, agreement
+
+
+PLOT_FILES = ("trajectories.png", "slip_angles.png", "tire_loads.png", "yaw_rate_wheel_speeds.png", "solve_times.png")
 
 
 def plot_comparison(sc, trajs: dict, out_dir: Path) -> list[Path]:
@@ -143,6 +146,8 @@ def run(args) -> int:
     from .cli_values import output_dir
     sc = load_scenario(args.scenario)
     out = output_dir(output_dir(args.out_dir, "--out-dir") / sc.name, "--out-dir")
+    check_outputs(out, ("metrics.csv", "compare.log", *PLOT_FILES,
+                        *(f"trajectory_{file_label(c)}.csv" for c in args.controllers)))
     bar = Progress(f"compare {sc.name}")
     table, trajs, agreement = compare_controllers(sc, tuple(args.controllers), args.steps, args.every,
                                                   progress=bar.update, plant=args.plant,

@@ -179,7 +179,8 @@ def run(args) -> int:
     failed, written = [], []
     bar = Progress("regress")
     for i, name in enumerate(names):
-        path = out_dir / golden_name(name, args.controller, args.plant)
+        # a scenario given by its file's path is filed under its name (as run and compare do)
+        path = out_dir / golden_name(load_scenario(name).name, args.controller, args.plant)
         golden, meta = (None, {}) if args.update or not path.exists() else read_table(path)
         steps = args.steps or meta.get("steps") or SUITE.get(name, load_scenario(name).steps)
         run_changes = {**meta.get("set", {}), **changes}

@@ -7,10 +7,10 @@ import pandas as pd
 from vehicle.scenarios import load_scenario
 
 from .closed_loop import end_line, run_closed_loop, write_error_log
-from .compare import plot_comparison
+from .compare import PLOT_FILES, plot_comparison
 from .metrics import closed_loop_cost, trajectory_metrics
 from .stability import preflight
-from .tables import file_label, format_frame, write_csv
+from .tables import check_outputs, file_label, format_frame, write_csv
 
 
 def run(args) -> int:
@@ -21,6 +21,7 @@ def run(args) -> int:
     sc = load_scenario(args.scenario)
     noise = check_noise(args.noise, plant_states(sc.vehicle))
     out = output_dir(output_dir(args.out_dir, "--out-dir") / sc.name, "--out-dir")
+    check_outputs(out, ("run.log", *PLOT_FILES, f"trajectory_{file_label(args.controller)}.csv"))
     check = preflight(sc, args.controller)
     if check is not None:
         print(check[1], flush=True)

@@ -614,6 +614,9 @@ def default_start_method() -> str:
     return "fork" if sys.platform.startswith("linux") else "spawn"
 
 
+SCHEDULER_TIMEOUT = 10.0         # [s] to reach a running scheduler given by --scheduler
+
+
 def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = None, progress=None,
               trajectories: bool = False, start_method: str | None = None, call_timeout: float | None = None) -> dict:
     """Expand, skip what is done, run the rest on Dask, write rows as they arrive.
@@ -648,7 +651,14 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
         raise ValueError(f"start_method: {method!r} is not one of {', '.join(START_METHODS)}")
     with contextlib.ExitStack() as stack:
         if scheduler:
-            client = stack.enter_context(Client(scheduler))
+            try:
+                client = stack.enter_context(Client(scheduler, timeout=SCHEDULER_TIMEOUT))
+            except ValueError as exc:
+                raise ValueError(f"--scheduler {scheduler}: not a scheduler address such as "
+                                 f"tcp://host:8786 ({' '.join(str(exc).split())})") from None
+            except (OSError, TimeoutError) as exc:
+                raise ValueError(f"--scheduler {scheduler}: no Dask scheduler answered within "
+                                 f"{SCHEDULER_TIMEOUT:g} s ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
         else:
             import dask
             if method == "fork":

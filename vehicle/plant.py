@@ -209,15 +209,26 @@ class Plant:
             raise ValueError(f"dt must be a positive time in s, got {dt!r}")
         substeps = max(1, int(np.ceil(dt / self.max_step - 1e-9)))
         h = dt / substeps
+        x0 = x
         if self._compiled:
             fn, theta = _step_function(self.params, self.tire, bool(self.env.hold_speed), substeps)
-            return fn(x, w, float(self.env.bank), h, *theta)[0]
-        for _ in range(substeps):
-            k1 = self.rhs_vector(x, w)
-            k2 = self.rhs_vector(x + 0.5 * h * k1, w)
-            k3 = self.rhs_vector(x + 0.5 * h * k2, w)
-            k4 = self.rhs_vector(x + h * k3, w)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            x = np.asarray(fn(x, w, float(self.env.bank), h, *theta)[0], dtype=float).reshape(-1)
+        else:
+            try:
+                with np.errstate(all="ignore"):
+                    for _ in range(substeps):
+                        k1 = self.rhs_vector(x, w)
+                        k2 = self.rhs_vector(x + 0.5 * h * k1, w)
+                        k3 = self.rhs_vector(x + 0.5 * h * k2, w)
+                        k4 = self.rhs_vector(x + h * k3, w)
+                        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            except ArithmeticError:          # Python floats: a division by zero, an overflow
+                x = np.full_like(x0, np.nan)
+        if not np.all(np.isfinite(x)):
+            u = float(x0[self.states.index("u")])
+            why = (f"the forward speed u = {u:g} m/s: the slip angles divide by it, the model needs u > 0"
+                   if u <= 0 else "the state left the range the model can integrate (a smaller max_step?)")
+            raise ValueError(f"plant step gave a non-finite state from x={x0}, w={w}: {why}")
         return x
 
     def diagnostics(self, x: np.ndarray, w: np.ndarray) -> dict:

@@ -578,6 +578,7 @@ def check_step_inputs(p: VehicleParams, settings: MPCSettings, plant_x, W0, *, b
         actuation = np.asarray(actuation, float)
         if actuation.shape != (8,) or not np.isfinite(actuation).all():
             raise ValueError(f"actuation must be 8 finite values (order {ACTUATORS}), got {actuation!r}")
+        _check_actuation(p, actuation, "actuation")      # the actuators' measured positions
     return plant_x, W0, kap, actuation
 
 
@@ -1013,18 +1014,20 @@ def _actuator_limits(p: VehicleParams):
     return out
 
 
-def _check_actuation(p: VehicleParams, W0: np.ndarray) -> None:
-    """W0 (the actuation applied) within the vehicle's actuator limits; a command beyond them would be
-    held over the horizon and passed on (a steer of 1e30 rad is no car's)."""
+def _check_actuation(p: VehicleParams, W0: np.ndarray, what: str = "W0") -> None:
+    """W0 (the command applied) or the actuators' measured positions (``what = "actuation"``) within
+    the vehicle's actuator limits (to 1e-6 of them); a value beyond them would be held over the horizon
+    and passed on (a steer of 1e30 rad is no car's)."""
     _, _, lo, hi = _actuator_limits(p)
     if (W0 >= lo).all() and (W0 <= hi).all():
         return
     steer, torque = W0[1::2], W0[0::2]
     for i, w in enumerate(WHEELS):
-        if not abs(steer[i]) <= hi[2 * i + 1]:
-            raise ValueError(f"W0 steer_{w} = {steer[i]:.6g} rad is beyond the vehicle's delta_max = {p.delta_max} rad")
+        if not lo[2 * i + 1] <= steer[i] <= hi[2 * i + 1]:
+            raise ValueError(f"{what} steer_{w} = {steer[i]:.6g} rad is beyond the vehicle's delta_max = "
+                             f"{p.delta_max} rad")
         if not lo[2 * i] <= torque[i] <= hi[2 * i]:
-            raise ValueError(f"W0 torque_{w} = {torque[i]:.6g} N m is outside [Q_min, Q_max] = "
+            raise ValueError(f"{what} torque_{w} = {torque[i]:.6g} N m is outside [Q_min, Q_max] = "
                              f"[{p.Q_min}, {p.Q_max}] N m")
 
 

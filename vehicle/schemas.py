@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from dataclasses import dataclass
 from typing import Annotated, Literal, Union
 
@@ -119,9 +120,36 @@ def suggest(key: str, known) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
+_MEMBER = re.compile(r"^(literal\[.*\]|list\[.*\]|tuple\[.*\]|dict\[.*\]|constrained-\w+|str|float|int|bool)$")
+
+
+def _is_member(part) -> bool:
+    """A union member's label in an error location (pydantic names each member it tried)."""
+    return isinstance(part, str) and bool(_MEMBER.match(part))
+
+
+def _pick(errors: list[dict]) -> dict:
+    """The error to tell of a value a union refused: that of the member of the input's kind (a list's
+    for a list), and of the deepest location (the item that is wrong); labels of members dropped."""
+    first = errors[0]
+    if not any(_is_member(p) for p in first["loc"]):
+        return first
+    n = next(i for i, p in enumerate(first["loc"]) if _is_member(p))
+    same = [e for e in errors if tuple(e["loc"][:n]) == tuple(first["loc"][:n]) and len(e["loc"]) > n
+            and _is_member(e["loc"][n])]
+
+    def score(e):
+        label = str(e["loc"][n])
+        kind_match = isinstance(e.get("input"), list) == label.startswith(("list[", "tuple["))
+        return (not e["type"].endswith("_type") or len(e["loc"]) > n + 1, kind_match, len(e["loc"]))
+    best = dict(max(same, key=score))
+    best["loc"] = tuple(p for p in best["loc"] if not _is_member(p))
+    return best
+
+
 def first_error(exc: ValidationError, model=None, prefix: str = "") -> tuple[str, str]:
     """(field path, reason) of a validation error's first error, in latstab's words."""
-    err = exc.errors(include_url=False)[0]
+    err = _pick(exc.errors(include_url=False))
     # a tagged union reports its tag (the reference's kind) as a location part: drop it
     loc = [p for i, p in enumerate(err["loc"]) if not (i and err["loc"][i - 1] == "reference" and p in _TAGS)]
     path = _loc(loc)
