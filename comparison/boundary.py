@@ -301,7 +301,9 @@ def control_step(params):
 
     def check(value):
         if not hasattr(value, "command"):
-            raise TypeError("expected a ControlStep (comparison.controllers) with a command of 8 values")
+            what = (f"a dict (keys {', '.join(map(str, list(value)[:6]))}); make it ControlStep(**it)"
+                    if isinstance(value, dict) else _describe(value))
+            raise TypeError(f"expected a ControlStep (comparison.controllers) with a command of 8 values, got {what}")
         try:
             cmd = np.asarray(value.command, dtype=float)
         except (TypeError, ValueError):

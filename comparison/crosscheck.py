@@ -24,22 +24,26 @@ import pandas as pd
 
 from vehicle.scenarios import load_scenario
 
-from .closed_loop import run_closed_loop
+from .closed_loop import end_line, run_closed_loop, write_error_log
 from .controllers import RealtimeController
-from .tables import format_frame, write_csv
+from .tables import check_outputs, format_frame, write_csv
 
 DU_TOL = 1e-5
 COST_TOL = 1e-6
 
 
 class Recorder:
-    """Any controller, keeping each step's ControlStep."""
+    """Any controller, keeping each step's ControlStep (its return checked and converted as the closed
+    loop's boundary does, :func:`comparison.boundary.control_step`: a wrong return is the controller's
+    error at that step, named so)."""
 
-    def __init__(self, inner):
+    def __init__(self, inner, params):
+        from .boundary import control_step
         self.inner, self.name, self.record = inner, getattr(inner, "name", "controller"), []
+        self._check = control_step(params)
 
     def step(self, x, W0, x_ref, **ref):
-        out = self.inner.step(x, W0, x_ref, **ref)
+        out = self._check(self.inner.step(x, W0, x_ref, **ref))
         self.record.append(out)
         return out
 
@@ -61,14 +65,15 @@ class RecordingController(RealtimeController):
 def compare_step(problem, u_rt: np.ndarray, cost_rt: float, reference, first_move: bool = False) -> dict:
     """Agreement of one plan (``first_move``: its first decisions only) with the reference solve of
     the same problem."""
-    if problem is None or u_rt is None:
+    from vehicle.problem import MPCProblem
+    why = _not_comparable(problem, u_rt, MPCProblem)
+    if why:
         return {"du_scaled": np.nan, "du0_scaled": np.nan, "cost_gap": np.nan, "cost_realtime": cost_rt,
                 "cost_reference": np.nan, "reference_status": "not exposed",
-                "reference_message": "the controller's step exposes no problem", "reference_iterations": 0,
-                "reference_time": np.nan}
+                "reference_message": why, "reference_iterations": 0, "reference_time": np.nan}
     sol = reference.solve(problem)
     span = np.maximum(problem.u_ub - problem.u_lb, 1e-12)
-    u_rt = np.asarray(u_rt, float)
+    u_rt = np.asarray(u_rt, float).reshape(-1)
     if first_move:
         du = np.abs(u_rt.reshape(-1, problem.m)[:1] - sol.u[:1]) / span
         gap = np.nan
@@ -81,6 +86,37 @@ def compare_step(problem, u_rt: np.ndarray, cost_rt: float, reference, first_mov
             "cost_realtime": cost_rt, "cost_reference": sol.cost, "reference_status": sol.status,
             "reference_message": sol.message, "reference_iterations": sol.iterations,
             "reference_time": sol.solve_time}
+
+
+def _time_invariant(problem) -> bool:
+    info = getattr(problem, "info", None)
+    return bool(info.get("time_invariant")) if isinstance(info, dict) else False
+
+
+def _not_comparable(problem, u_plan, problem_type) -> str:
+    """Why a step's exposed problem and plan cannot be solved again and compared ("" when they can)."""
+    if problem is None or u_plan is None:
+        return "the controller's step exposes no problem" if problem is None else \
+            "the controller's step exposes a problem but no u_plan"
+    if not isinstance(problem, problem_type):
+        return (f"the controller's step exposes a {type(problem).__name__} as its problem, not a "
+                "vehicle.problem.MPCProblem")
+    try:
+        u = np.asarray(u_plan, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return f"the controller's u_plan is a {type(u_plan).__name__}, not numbers"
+    if u.size != problem.N * problem.m or not np.isfinite(u).all():
+        return (f"the controller's u_plan has {u.size} values{'' if np.isfinite(u).all() else ', not all finite'}; "
+                f"its problem has N m = {problem.N} x {problem.m}")
+    return ""
+
+
+#: the files a crosscheck writes into its scenario's folder
+OUTPUT_FILES = ("crosscheck.csv", "trajectory.csv", "crosscheck.log", "agreement.png", "timing.png", "trajectory.png")
+#: the columns of a crosscheck's per-step table (also of one with no steps: a run that ended at its first)
+PER_STEP_COLUMNS = ("t", "realtime_status", "realtime_flags", "realtime_step_time", "realtime_solve_time",
+                    "time_invariant", "du_scaled", "du0_scaled", "cost_gap", "cost_realtime", "cost_reference",
+                    "reference_status", "reference_message", "reference_iterations", "reference_time")
 
 
 def crosscheck(scenario, steps: int | None = None, every: int = 1, linearization: str = "trajectory",
@@ -104,7 +140,7 @@ def crosscheck(scenario, steps: int | None = None, every: int = 1, linearization
     first_move = controller is not None
     if first_move:
         from .controllers import make_controller
-        ctrl = Recorder(make_controller(controller, sc) if isinstance(controller, str) else controller)
+        ctrl = Recorder(make_controller(controller, sc) if isinstance(controller, str) else controller, sc.vehicle)
     else:
         sc = sc.replace(settings=dataclasses.replace(sc.settings, linearization=linearization))
         ctrl = RecordingController(sc.vehicle, sc.settings, tol=realtime_tol)
@@ -119,12 +155,12 @@ def crosscheck(scenario, steps: int | None = None, every: int = 1, linearization
         rec = ctrl.record[k]
         row = {"step": k, "t": k * sc.dt, "realtime_status": rec.status, "realtime_flags": ",".join(rec.flags),
                "realtime_step_time": rec.step_time, "realtime_solve_time": rec.solve_time,
-               "time_invariant": bool(rec.problem.info.get("time_invariant")) if rec.problem is not None else False}
+               "time_invariant": _time_invariant(rec.problem)}
         row.update(compare_step(rec.problem, rec.u_plan, rec.cost, ref, first_move))
         rows.append(row)
         if progress:
             progress(n + i + 1, total, f"{sc.name} cftoc")
-    per = pd.DataFrame(rows).set_index("step")
+    per = pd.DataFrame(rows, columns=["step", *PER_STEP_COLUMNS]).set_index("step")
     per.attrs.update({"scenario": sc.name, "linearization": linearization, "realtime_tol": realtime_tol,
                       "controller": ctrl.name, "first_move": first_move, "plant": traj.attrs["plant"],
                       "run_status": traj.attrs["status"]})
@@ -153,7 +189,8 @@ def summarize(per: pd.DataFrame) -> pd.DataFrame:
         row["agree"] = bool(len(ok) == len(per) and row["max_du0_scaled"] <= DU_TOL)
     else:
         row["agree"] = bool(len(ok) == len(per) and row["max_du_scaled"] <= DU_TOL and row["max_cost_gap"] <= COST_TOL)
-    row["agree"] = row["agree"] and per.attrs.get("run_status", "completed") == "completed"
+    row["run_status"] = per.attrs.get("run_status", "completed")
+    row["agree"] = row["agree"] and row["run_status"] == "completed"
     return pd.DataFrame([row]).set_index("scenario")
 
 
@@ -188,8 +225,10 @@ def plot(per: pd.DataFrame, traj: pd.DataFrame, out_dir: Path) -> list[Path]:
         ax.legend(fontsize=8)
         paths.append(save(fig, out_dir / "timing.png"))
 
+    if traj.empty:                     # the run ended at its first step: no trajectory to draw
+        return paths
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-    if "steer_fl" in traj and traj["steer_fl"].abs().max() > 0:
+    if "omega_fl" not in traj or ("steer_fl" in traj and traj["steer_fl"].abs().max() > 0):
         axes[0].plot(traj.x, traj.y, label="path y(x)")
         axes[0].set(ylabel="y [m]")
         axes[1].plot(traj.x, traj.steer_fl, label="front steer")
@@ -220,22 +259,30 @@ def run(args) -> int:
     from .progress import Progress
     summaries = []
     output_dir(args.out_dir, "--out-dir")
-    for name in args.scenario:
-        load_scenario(name)              # every scenario checked before the first is run
+    for name in args.scenario:           # every scenario (and the files it writes) checked before the first run
+        check_outputs(Path(args.out_dir) / load_scenario(name).name, OUTPUT_FILES)
     for name in args.scenario:
         bar = Progress(f"crosscheck {name}")
         per, traj = crosscheck(name, args.steps, args.every, args.linearization, args.realtime_tol,
                                progress=bar.update, controller=args.controller, plant=args.plant)
         bar.close()
         summaries.append(summarize(per))
-        out = Path(args.out_dir) / per.attrs["scenario"]
-        paths = plot(per, traj, out)
+        out = output_dir(Path(args.out_dir) / per.attrs["scenario"], "--out-dir")
         write_csv(per, out / "crosscheck.csv")
         write_csv(traj, out / "trajectory.csv")
-        worst = per.sort_values("du_scaled", ascending=False).head(3)
-        print(format_frame(worst[["t", "du_scaled", "cost_gap", "realtime_status", "reference_status",
-                                  "reference_iterations"]], f"\n{name}: the three least-agreeing steps", 3))
-        print(f"wrote {', '.join(str(p) for p in paths)} and {out / 'crosscheck.csv'}")
+        log = write_error_log({traj.attrs["controller"]: traj}, out / "crosscheck.log")
+        paths = plot(per, traj, out)
+        if traj.attrs["status"] != "completed":
+            print(end_line(traj))
+        skipped = per[per.reference_status == "not exposed"]
+        if len(skipped):
+            print(f"{name}: {len(skipped)} of {len(per)} steps not compared: {skipped.reference_message.iloc[0]}")
+        if len(per):
+            worst = per.sort_values("du_scaled", ascending=False).head(3)
+            print(format_frame(worst[["t", "du_scaled", "cost_gap", "realtime_status", "reference_status",
+                                      "reference_iterations"]], f"\n{name}: the three least-agreeing steps", 3))
+        print(f"wrote {', '.join(str(p) for p in [*paths, out / 'crosscheck.csv', out / 'trajectory.csv'])}"
+              f"{f' and {log} (the traceback)' if log else ''}")
     table = pd.concat(summaries)
     what = (f"{args.controller}'s first move" if args.controller
             else "realtime (condensed QP: exact methods, else OSQP)")
@@ -243,6 +290,10 @@ def run(args) -> int:
     print(f"tolerances: max |du|/range <= {DU_TOL:g}, relative cost gap <= {COST_TOL:g}; "
           f"OSQP eps {args.realtime_tol:g} (polished), Ipopt tol 1e-8")
     bad = table[~table.agree]
+    failed = [s for s, status in table.run_status.items() if status == "error"]
+    if failed:
+        print(f"RUN ERROR in {failed} (the line above each names the call; the traceback is in crosscheck.log)")
+        return 1
     if len(bad):
         print(f"DISAGREEMENT in {list(bad.index)}")
         return 1
