@@ -53,9 +53,23 @@ def make_plant(scenario, plant=None, plant_params=None, boundary=None):
         if math.isfinite(act.steer_rate_max):
             spec.setdefault("steering_rate_max", act.steer_rate_max)
         act = Actuators(steer_dead_time=act.steer_dead_time)
-    inner = _make_inner(scenario, spec, plant_params, boundary)
-    _check_commands(inner, scenario)
+    try:
+        inner = _make_inner(scenario, spec, plant_params, boundary)
+        _check_commands(inner, scenario)
+    except ValueError as exc:
+        if plant is not None or not scenario.path or str(exc).startswith(scenario.path):
+            raise
+        raise _from_file(exc, scenario.path) from None
     return inner if act.ideal else ActuatedPlant(inner, act, scenario.dt)
+
+
+def _from_file(exc: ValueError, path: str) -> ValueError:
+    """A plant's refusal, named as coming from the scenario file's ``[plant]`` table."""
+    from .boundary import CallFailed
+    if isinstance(exc, CallFailed):          # kept as such (its traceback is the log's)
+        exc.args = (f"{path}: field 'plant.kind': {exc.line()}",)
+        return exc
+    return ValueError(f"{path}: field 'plant.kind': {exc}")
 
 
 def _check_commands(plant, scenario) -> None:
