@@ -160,7 +160,7 @@ class Boundary:
             self._main = False
         return False
 
-    def call(self, who: str, member: str, fn, *args, check=None, **kwargs):
+    def call(self, who: str, member: str, fn, /, *args, check=None, **kwargs):
         """``fn(*args, **kwargs)`` inside the boundary; ``check(value) -> value`` raises ValueError
         (or TypeError) with what is wrong with the return."""
         if not self._main and threading.current_thread() is threading.main_thread():
@@ -305,6 +305,8 @@ def control_step(params):
                     if isinstance(value, dict) else _describe(value))
             raise TypeError(f"expected a ControlStep (comparison.controllers) with a command of 8 values, got {what}")
         try:
+            if value.command is None or isinstance(value.command, (str, bytes)):
+                raise TypeError
             cmd = np.asarray(value.command, dtype=float)
         except (TypeError, ValueError):
             raise TypeError(f"its command is {_describe(value.command)}, not 8 numbers") from None

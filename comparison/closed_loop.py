@@ -255,6 +255,7 @@ def _loop(sc, plant_obj, ctrl, steps, noise, seed, progress, guard, pw, cw, rows
     env = V.Environment(bank=sc.bank, hold_speed=sc.hold_speed)
     p = sc.vehicle
     names = V.plant_states(p)
+    guard.step = 0
     x_plant = guard.call(pw, "reset", plant_obj.reset, start_condition(sc), env, check=boundary.start_state)
     W = initial_actuation(sc)
     refgen = ReferenceGenerator(sc)

@@ -73,9 +73,9 @@ def compare_step(problem, u_rt: np.ndarray, cost_rt: float, reference, first_mov
                 "reference_message": why, "reference_iterations": 0, "reference_time": np.nan}
     sol = reference.solve(problem)
     span = np.maximum(problem.u_ub - problem.u_lb, 1e-12)
-    u_rt = np.asarray(u_rt, float).reshape(-1)
+    u_rt = np.asarray(u_rt, float).reshape(-1, problem.m)          # (N, m), as the reference's plan
     if first_move:
-        du = np.abs(u_rt.reshape(-1, problem.m)[:1] - sol.u[:1]) / span
+        du = np.abs(u_rt[:1] - sol.u[:1]) / span
         gap = np.nan
     else:
         du = np.abs(u_rt - sol.u) / span

@@ -104,8 +104,9 @@ def _make_inner(scenario, spec, plant_params, boundary=None):
     options = spec.get("options", {})
     _check_call(factory, 2, f"plant {kind!r}", f"{kind.partition(':')[2]}(scenario, vehicle, **options)",
                 tuple(options))
-    obj = (boundary or Boundary()).call(f"plant {kind!r}", "__init__ (the factory)", factory, scenario, pp,
-                                        **options)
+    # the options through a closure: a user's option may be named like call's own parameters (check)
+    obj = (boundary or Boundary()).call(f"plant {kind!r}", "__init__ (the factory)",
+                                        lambda: factory(scenario, pp, **options))
     if obj is None:
         raise ValueError(f"plant {kind!r}: {kind.partition(':')[2]}(scenario, vehicle) returned None, not a plant")
     check_plant(obj, f"plant {kind!r}")
