@@ -127,13 +127,20 @@ MISSING_OK = {"max_abs_RI": "RI", "violations_RI": "RI", "worst_RI": "RI", "max_
 def read_table(path: Path) -> tuple[pd.DataFrame, dict]:
     """A golden table and what it records of how it was made (``# steps = ...``, ``# set = ...``)."""
     meta = {}
-    with open(path) as fh:
-        for line in fh:
-            if not line.startswith("#"):
-                break
-            key, _, val = line[1:].partition("=")
-            meta[key.strip()] = val.strip()
-    table = pd.read_csv(path, index_col="metric", comment="#")
+    try:
+        with open(path, encoding="utf-8") as fh:
+            for line in fh:
+                if not line.startswith("#"):
+                    break
+                key, _, val = line[1:].partition("=")
+                meta[key.strip()] = val.strip()
+        table = pd.read_csv(path, index_col="metric", comment="#", encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text: byte 0x{exc.object[exc.start]:02x} at position {exc.start}; "
+                         "regenerate it with latstab regress --update") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, KeyError, ValueError) as exc:
+        raise ValueError(f"{path}: not a golden table (a CSV with a metric column): "
+                         f"{' '.join(str(exc).split())}") from None
     out = {}
     if "steps" in meta:
         out["steps"] = int(meta["steps"])

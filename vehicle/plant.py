@@ -207,6 +207,9 @@ class Plant:
             raise ValueError(f"plant state or input is not finite: x={x}, w={w}")
         if not (dt > 0 and np.isfinite(dt)):
             raise ValueError(f"dt must be a positive time in s, got {dt!r}")
+        if x[self.states.index("u")] <= 0:            # a reversing or standing car: the slip angles divide by u
+            raise ValueError(f"plant step from a forward speed u = {x[self.states.index('u')]:g} m/s: the model "
+                             "needs u > 0 (the slip angles divide by it)")
         substeps = max(1, int(np.ceil(dt / self.max_step - 1e-9)))
         h = dt / substeps
         x0 = x

@@ -302,7 +302,9 @@ def test_an_output_path_that_is_a_file_is_refused_before_any_work(tmp_path, caps
     assert time.perf_counter() - t0 < 5 and f.read_text() == "x"
 
 
-def test_ctrl_c_in_a_sweep_is_one_line_saying_how_to_resume(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_in_a_sweep_is_one_line_saying_how_to_resume(tmp_path, sig):
+    """Ctrl-C, or SIGINT or SIGTERM sent to the sweep's process alone (not its group): one line, exit 130."""
     out = tmp_path / "res"
     from tests.comparison.test_sweep import long_sweep
     proc = subprocess.Popen([sys.executable, "-m", "comparison.cli", "sweep", str(long_sweep(tmp_path)), "--workers", "1",
@@ -311,7 +313,7 @@ def test_ctrl_c_in_a_sweep_is_one_line_saying_how_to_resume(tmp_path):
     t0 = time.time()
     while not list(out.glob("part-*.parquet")) and time.time() - t0 < 120:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     lines = [line for line in err.splitlines() if line.strip() and not line.startswith("sweep ci [")]
