@@ -758,30 +758,57 @@ def _ctrl_c_deferred():
 
 def _collect(client, todo: list, out: Path, schema, counts: dict, progress, trajectories: bool,
              call_timeout: float | None = None) -> None:
-    """Submit the runs to ``client`` and write each row as it arrives (counting into ``counts``)."""
-    from dask.distributed import as_completed
-    # runs of one scenario and one set of run.* values (speed, bank, friction) share their road's trims:
-    # each such group goes to one worker (any other takes it over if that one is lost), so the trims
-    # of a group are solved once, not once per worker
-    workers = sorted(client.scheduler_info().get("workers", {}))
+    """Submit the runs to ``client`` and write each row as it arrives (counting into ``counts``).
+
+    Runs of one scenario and one set of run.* values (speed, bank, friction) share their road's trims:
+    each such group goes to one worker, so the trims of a group are solved once, not once per worker.
+    That restriction names a worker's address, which a restarted worker does not keep; and when every
+    worker was lost at once the scheduler never gives such a run to the new ones, even with
+    ``allow_other_workers`` (the sweep stalled with its workers idle).  So the runs are watched: a run
+    restricted to a worker that is gone is submitted again, to a worker that is there."""
+    from dask.distributed import wait
     groups: dict = {}
-    futures = []
-    for r in todo:
+
+    def submit(r, workers, attempt=0):
         g = groups.setdefault(json.dumps([r.get("scenario")] + sorted((k, str(v)) for k, v in r.items()
                                                                       if k.startswith("run."))), len(groups))
         where = {"workers": [workers[g % len(workers)]], "allow_other_workers": True} if workers else {}
-        futures.append(client.submit(execute_run, r, trajectories, call_timeout, str(out), key=f"run-{r['run_id']}",
-                                     pure=False, retries=2, **where))
-    for fut in as_completed(futures):
+        fut = client.submit(execute_run, r, trajectories, call_timeout, str(out),
+                            key=f"run-{r['run_id']}" + (f"-again{attempt}" if attempt else ""),
+                            pure=False, retries=2, **where)
+        return fut, (r, where.get("workers", [None])[0], attempt)
+
+    live = sorted(client.scheduler_info().get("workers", {}))
+    pending = dict(submit(r, live) for r in todo)
+    while pending:
         try:
-            result = fut.result()
-        except Exception as exc:  # noqa: BLE001 - a lost task still gets its row
-            params = next(r for r in todo if f"run-{r['run_id']}" == fut.key)
-            stuck = out / f".stuck-{params['run_id']}"
-            row = {**params, **(_stuck(stuck) if stuck.is_file() else
-                                {"status": "error", "error": f"{type(exc).__name__}: {exc}"})}
-            result = (row, None) if trajectories else row
-        _record(result, out, schema, counts, progress, trajectories)
+            done = wait(list(pending), timeout=WATCH_INTERVAL, return_when="FIRST_COMPLETED").done
+        except TimeoutError:              # distributed's wait raises when nothing finished in time
+            done = set()
+        for fut in done:
+            params = pending.pop(fut)[0]
+            try:
+                result = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a lost task still gets its row
+                stuck = out / f".stuck-{params['run_id']}"
+                row = {**params, **(_stuck(stuck) if stuck.is_file() else
+                                    {"status": "error", "error": f"{type(exc).__name__}: {exc}"})}
+                result = (row, None) if trajectories else row
+            _record(result, out, schema, counts, progress, trajectories)
+        now = sorted(client.scheduler_info().get("workers", {}))
+        if now == live:
+            continue
+        live = now
+        for fut, (r, worker, attempt) in list(pending.items()):
+            if worker is not None and worker not in live and fut.status == "pending":
+                del pending[fut]
+                fut.cancel()
+                new, info = submit(r, live, attempt + 1)
+                pending[new] = info
+
+
+#: how often a sweep looks for lost workers while it waits for rows [s]
+WATCH_INTERVAL = 1.0
 
 
 def _record(result, out: Path, schema, counts: dict, progress, trajectories: bool) -> None:

@@ -332,3 +332,25 @@ def test_a_cluster_whose_worker_is_lost_while_starting_is_started_again(capsys, 
     else:
         with pytest.raises(ValueError, match=f"did not start in {S.CLUSTER_STARTS} tries: Nanny failed to start"):
             S._start_cluster(Flaky, 2)
+
+
+def test_a_sweep_contains_a_controller_that_hangs_in_python_or_in_c(tmp_path):
+    """A spin (Python) is stopped at the limit; a sleep (blocked in C, where a worker thread cannot be
+    interrupted) ends its worker after the grace: both are error rows, and every other run is done."""
+    from comparison.sweep import read_results, run_sweep
+    f = _sweep(tmp_path, f"""
+        scenario = "dallara_overtake_nominal"
+        controllers = ["realtime", "{MOD}:ctrl_spin", "{MOD}:ctrl_sleep", "{MOD}:ctrl_raise_at_5"]
+        steps = 8
+        [grid]
+        "run.speed" = [45.0]
+    """)
+    counts = run_sweep(load_sweep(f), tmp_path / "out", workers=1, call_timeout=1.0)
+    rows = read_results(tmp_path / "out").set_index("controller")
+    assert counts["ran"] == 4 and len(rows) == 4
+    assert rows.loc["realtime", "status"] == "ok"
+    for ctrl, words, step in ((f"{MOD}:ctrl_spin", "no answer within 1 s", 2), (f"{MOD}:ctrl_sleep", "no answer within 1 s", 2),
+                              (f"{MOD}:ctrl_raise_at_5", "PluginBug: the solver blew up", 5)):
+        row = rows.loc[ctrl]
+        assert row.status == "error" and words in row.error, (ctrl, row.error)
+        assert row.error_at_step == step

@@ -89,15 +89,18 @@ def test_killed_sweep_loses_no_finished_row_and_resumes_the_rest(tmp_path):
     pd.testing.assert_frame_equal(_values(kept), _values(before))
 
 
-def test_killed_worker_loses_no_row(tmp_path):
+@pytest.mark.parametrize("n", [1, 2])
+def test_killed_worker_loses_no_row(tmp_path, n):
+    """A worker killed mid-sweep; with one worker every worker is lost at once, and the runs meant for
+    it (restricted to its address) must reach the worker that replaces it."""
     import psutil
     out = tmp_path / "res"
-    proc = _start_sweep(out, workers=2, rows=3)
+    proc = _start_sweep(out, workers=n, rows=3)
     # the Dask worker processes: every child but multiprocessing's resource tracker (a forked worker
     # keeps the sweep's command line until it retitles itself "dask worker [address]")
     workers = [c for c in psutil.Process(proc.pid).children(recursive=True)
                if "resource_tracker" not in " ".join(c.cmdline())]
-    assert len(workers) == 2, [c.cmdline() for c in workers]
+    assert len(workers) == n, [c.cmdline() for c in workers]
     victim = workers[0]
     victim.kill()
     victim.wait(timeout=30)
