@@ -296,7 +296,7 @@ def control_step(params):
     from vehicle.geometry import ACTUATORS
     from vehicle.problem import _actuator_limits
 
-    from .controllers import ControlStep
+    from .step_result import ControlStep
     _, _, lo, hi = _actuator_limits(params)
 
     def check(value):

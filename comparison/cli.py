@@ -159,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="check this controller's first move against the CFTOC on the problem it exposes (its "
                          "ControlStep.problem) instead of the realtime QP's whole plan; " + CONTROLLER_HELP)
     _add_plant(cc)
+    _add_timeout(cc)
     cc.add_argument("--out-dir", default="out/crosscheck", help="folder for plots and CSV files")
     cc.set_defaults(handler="comparison.crosscheck")
 

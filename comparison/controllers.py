@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -47,32 +46,7 @@ from vehicle.problem import build_problem
 from vehicle.tires import make_tire
 
 from .names import CONTROLLERS  # noqa: F401  (re-exported: sweep and callers read it here)
-
-
-@dataclass
-class ControlStep:
-    """What a controller did in one step."""
-
-    command: np.ndarray
-    status: str = "optimal"
-    solve_time: float = np.nan
-    step_time: float = np.nan
-    iterations: int = 0
-    problem: object = field(repr=False, default=None)
-    u_plan: np.ndarray = field(repr=False, default=None)
-    cost: float = np.nan
-    flags: tuple = ()
-    message: str = ""
-    #: how the realtime QP was solved (``unconstrained``, ``dual``, ``active-set``, ``hard``, ``soft``,
-    #: ``rescue``, ``fallback``; see realtime.chain.SolveChain); empty for the reference controllers
-    phase: str = ""
-    #: offset-free estimate (lateral [m/s^2], yaw [rad/s^2] acceleration), or None
-    disturbance: np.ndarray = None
-    #: the NMPC's plan defect (reference.nmpc.plan_defect: the plan against its inputs re-simulated, relative
-    #: to the states' scales at the car's limits); NaN for controllers without a transcription
-    defect: float = np.nan
-    #: the NMPC's transcription grid that gave the plan ("1x3": elements x collocation points per sample)
-    plan_grid: str = ""
+from .step_result import ControlStep  # noqa: F401  (re-exported: the controller interface's return)
 
 
 class RealtimeController:

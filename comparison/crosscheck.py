@@ -121,7 +121,7 @@ PER_STEP_COLUMNS = ("t", "realtime_status", "realtime_flags", "realtime_step_tim
 
 def crosscheck(scenario, steps: int | None = None, every: int = 1, linearization: str = "trajectory",
                realtime_tol: float = 1e-8, progress=None, controller=None,
-               plant=None) -> tuple[pd.DataFrame, pd.DataFrame]:
+               plant=None, call_timeout: float | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Closed loop of the realtime MPC, each sampled step re-solved by the CFTOC.
 
     ``realtime_tol`` is OSQP's eps for this check: it compares formulations,
@@ -141,12 +141,14 @@ def crosscheck(scenario, steps: int | None = None, every: int = 1, linearization
     if first_move:
         from .controllers import make_controller
         ctrl = Recorder(make_controller(controller, sc) if isinstance(controller, str) else controller, sc.vehicle)
+        if isinstance(controller, str):       # named as given (module:attr), in the tables and the error line
+            ctrl.name = controller
     else:
         sc = sc.replace(settings=dataclasses.replace(sc.settings, linearization=linearization))
         ctrl = RecordingController(sc.vehicle, sc.settings, tol=realtime_tol)
     n = steps or sc.steps
     total = n + len(range(0, n, every))
-    traj = run_closed_loop(sc, ctrl, steps=n, plant=plant,
+    traj = run_closed_loop(sc, ctrl, steps=n, plant=plant, call_timeout=call_timeout,
                            progress=(lambda d, t, l: progress(d, total, l)) if progress else None)
     n = len(ctrl.record)          # a diverged run ends early
     ref = CFTOC()
@@ -264,7 +266,8 @@ def run(args) -> int:
     for name in args.scenario:
         bar = Progress(f"crosscheck {name}")
         per, traj = crosscheck(name, args.steps, args.every, args.linearization, args.realtime_tol,
-                               progress=bar.update, controller=args.controller, plant=args.plant)
+                               progress=bar.update, controller=args.controller, plant=args.plant,
+                               call_timeout=args.call_timeout)
         bar.close()
         summaries.append(summarize(per))
         out = output_dir(Path(args.out_dir) / per.attrs["scenario"], "--out-dir")

@@ -339,12 +339,12 @@ def test_crosscheck_of_a_controller_without_a_problem_says_so(tmp_path, capsys, 
     assert len(per) == 3 and (per.reference_status == "not exposed").all()
 
 
-@pytest.mark.parametrize("attr, step", [("ctrl_raise_at_0", 0), ("ctrl_none", 2)])
+@pytest.mark.parametrize("attr, step", [("ctrl_raise_at_0", 0), ("ctrl_none", 2), ("ctrl_sleep", 2)])
 def test_crosscheck_of_a_failing_controller_is_a_run_error(tmp_path, capsys, attr, step):
     rc = main(["crosscheck", "dallara_overtake_nominal", "--controller", f"{MOD}:{attr}", "--steps", "4",
-               "--out-dir", str(tmp_path)])
+               "--call-timeout", "0.5", "--out-dir", str(tmp_path)])
     out, err = capsys.readouterr()
-    assert rc == 1 and "Traceback" not in out + err and f"at step {step} in controller" in out
+    assert rc == 1 and "Traceback" not in out + err and f"at step {step} in controller '{MOD}:{attr}'.step" in out
     per = pd.read_csv(tmp_path / "dallara_overtake_nominal" / "crosscheck.csv")
     assert len(per) == step
     assert (tmp_path / "dallara_overtake_nominal" / "crosscheck.log").exists()
@@ -362,5 +362,5 @@ def test_a_plant_in_a_scenario_file_is_named_by_the_file(tmp_path, capsys):
 def test_the_plug_in_cases_number_at_least_300():
     n_checks = (len(GOOD_STATES) + len(BAD_STATES) + 18 + len(GOOD_MEASURES) + len(BAD_MEASURES) + len(GOOD_REPORTS)
                 + len(BAD_REPORTS) + 2 * (len(M.CONTROLLER_FAULTS) - 4))
-    n_runs = 2 * len(PLANT_CASES) + 2 * len(CTRL_CASES) + 8 + 8 + 8 + 1 + 2 + 2 + 1
+    n_runs = 2 * len(PLANT_CASES) + 2 * len(CTRL_CASES) + 8 + 8 + 8 + 1 + 2 + 3 + 1
     assert n_checks + n_runs >= 300, (n_checks, n_runs)
