@@ -135,16 +135,21 @@ def test_a_commonroad_plant_on_the_oval_in_a_sweep_is_refused_before_the_first_r
         load_sweep(f)
 
 
-def test_plant_options_are_sweep_keys_and_reach_the_plant(tmp_path):
-    from comparison.sweep import read_results, run_sweep
-    f = _sweep(tmp_path, """
+def _bicycle_sweep(tmp_path, steps: int, grid: str) -> Path:
+    """A sweep of the realtime controller on the worked example's plant, varying ``grid`` (one line)."""
+    return _sweep(tmp_path, f"""
         scenario = "dallara_overtake_nominal"
         controllers = ["realtime"]
         plant = "comparison.user_example:BicyclePlant"
-        steps = 30
+        steps = {steps}
         [grid]
-        "plant.options.stiffness_scale" = [0.7, 1.0]
+        {grid}
     """)
+
+
+def test_plant_options_are_sweep_keys_and_reach_the_plant(tmp_path):
+    from comparison.sweep import read_results, run_sweep
+    f = _bicycle_sweep(tmp_path, 30, '"plant.options.stiffness_scale" = [0.7, 1.0]')
     spec = load_sweep(f)
     assert sorted(r["plant.options.stiffness_scale"] for r in spec["runs"]) == [0.7, 1.0]
     assert len({r["run_id"] for r in spec["runs"]}) == 2
@@ -158,14 +163,7 @@ def test_plant_options_are_sweep_keys_and_reach_the_plant(tmp_path):
 @pytest.mark.parametrize("key, value, words", [("plant.options.bogus", "[1.0]", "bogus"),
                                                ("plant.options.1x", "[1.0]", "not a keyword argument name")])
 def test_a_plant_option_the_plant_does_not_take_is_refused_up_front(tmp_path, key, value, words):
-    f = _sweep(tmp_path, f"""
-        scenario = "dallara_overtake_nominal"
-        controllers = ["realtime"]
-        plant = "comparison.user_example:BicyclePlant"
-        steps = 4
-        [grid]
-        "{key}" = {value}
-    """)
+    f = _bicycle_sweep(tmp_path, 4, f'"{key}" = {value}')
     with pytest.raises((SweepFileError, ValueError), match=re.escape(words)):
         load_sweep(f)
 
