@@ -1,3 +1,4 @@
+import faulthandler
 import os
 import sys
 
@@ -40,6 +41,36 @@ def _fresh_memos_under_mutation():
         os.environ["LATSTAB_JIT"] = "0"
         _clear_memos()
     yield
+
+
+#: the longest a test may take [s] before the run is ended with every thread's stack on stderr
+#: (LATSTAB_TEST_TIMEOUT; slow tests get ten times it).  A hang (a sweep waiting on a lost task, a
+#: subprocess that never ends) then fails CI in minutes, with the place it hung, instead of at CI's limit.
+TEST_TIMEOUT = float(os.environ.get("LATSTAB_TEST_TIMEOUT", "300"))
+
+
+@pytest.fixture(autouse=True)
+def _no_test_hangs(request):
+    """A watchdog thread, not a signal (the boundary's timer, SIGALRM, stays the code's): past the limit
+    it lifts pytest's capture, prints the test's name and every thread's stack, and ends the run."""
+    import threading
+    limit = TEST_TIMEOUT * (10 if request.node.get_closest_marker("slow") else 1)
+
+    def hung():
+        capman = request.config.pluginmanager.getplugin("capturemanager")
+        if capman is not None:
+            capman.suspend_global_capture(in_=True)
+        print(f"\n{request.node.nodeid} ran past {limit:g} s (LATSTAB_TEST_TIMEOUT): ending the test run; "
+              "its threads:", file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        sys.stderr.flush()
+        os._exit(3)
+
+    timer = threading.Timer(limit, hung)
+    timer.daemon = True
+    timer.start()
+    yield
+    timer.cancel()
 
 
 @pytest.fixture(scope="session")
