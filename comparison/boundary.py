@@ -93,11 +93,13 @@ class _Watchdog:
         self._next = 0
         self._thread = None
 
-    def arm(self, seconds: float, on_stuck) -> int:
+    def arm(self, seconds: float, on_stuck, interrupt: bool = True) -> int:
+        """Watch the calling thread: past ``seconds`` raise CallTimeout in it (``interrupt``), and
+        GRACE seconds later call ``on_stuck`` (in a thread of its own) if the call is still running."""
         with self._lock:
             self._next += 1
             token = self._next
-            self._calls[token] = [threading.get_ident(), time.monotonic() + seconds, on_stuck, False]
+            self._calls[token] = [threading.get_ident(), time.monotonic() + seconds, on_stuck, not interrupt]
             if self._thread is None or not self._thread.is_alive():
                 self._thread = threading.Thread(target=self._run, name="latstab-call-watchdog", daemon=True)
                 self._thread.start()
@@ -168,11 +170,19 @@ class Boundary:
                 return self.call(who, member, fn, *args, check=check, **kwargs)
         try:
             if self._main:
+                # the timer's signal stops Python code and blocking waits; a call blocked in compiled
+                # code past the limit and GRACE is ended by the watchdog with one line (_stuck_main)
+                step = self.step
+                token = _WATCHDOG.arm(self.timeout, lambda: _stuck_main(
+                    CallFailed(who, member, f"no answer within {self.timeout:g} s (--call-timeout); it is blocked "
+                                            "in compiled code and could not be stopped", step, True), self.on_stuck),
+                    interrupt=False)
                 signal.setitimer(signal.ITIMER_REAL, self.timeout)
                 try:
                     value = fn(*args, **kwargs)
                 finally:
                     signal.setitimer(signal.ITIMER_REAL, 0.0)
+                    _WATCHDOG.disarm(token)
             else:
                 stuck = None if self.on_stuck is None else (
                     lambda: self.on_stuck(CallFailed(who, member, f"no answer within {self.timeout:g} s "
@@ -186,11 +196,21 @@ class Boundary:
         except CallTimeout:
             raise CallFailed(who, member, f"no answer within {self.timeout:g} s (--call-timeout)", self.step,
                              timed_out=True, traceback_text=traceback.format_exc()) from None
-        except (KeyboardInterrupt, SystemExit, CallFailed):
+        except CallFailed as exc:          # a check inside the call (crosscheck's recorder): this step's
+            if exc.step is None:
+                exc.step = self.step
+                exc.args = (exc.line(),)
             raise
-        except Exception as exc:  # noqa: BLE001 - the plug-in's own failure, reported as such
-            err = CallFailed(who, member, f"{type(exc).__name__}: {exc}", self.step,
+        except KeyboardInterrupt:
+            if self._main:                 # Ctrl-C: the run is interrupted, as anywhere else
+                raise
+            err = CallFailed(who, member, "KeyboardInterrupt raised by the plug-in", self.step,
                              traceback_text=traceback.format_exc())
+            raise err from None
+        except BaseException as exc:  # noqa: BLE001 - the plug-in's own failure (sys.exit too), reported as such
+            what = (f"called sys.exit({_safe_str(exc.code) if exc.code is not None else ''})"
+                    if isinstance(exc, SystemExit) else f"{type(exc).__name__}: {_safe_str(exc)}")
+            err = CallFailed(who, member, what, self.step, traceback_text=_safe_traceback())
             err.original = exc
             raise err from None
         if check is None:
@@ -201,13 +221,39 @@ class Boundary:
             raise CallFailed(who, member, f"returned {_describe(value)}: {exc}", self.step) from None
 
 
+def _safe_str(value) -> str:
+    """``str(value)``, or what it is when its ``__str__`` itself fails."""
+    try:
+        return str(value)
+    except BaseException:  # noqa: BLE001 - a plug-in's exception whose message cannot be made
+        return f"<its message could not be made: {type(value).__name__}.__str__ raised>"
+
+
+def _safe_traceback() -> str:
+    try:
+        return traceback.format_exc()
+    except BaseException:  # noqa: BLE001
+        return "(the traceback could not be formatted)\n"
+
+
+def _stuck_main(err: "CallFailed", on_stuck) -> None:
+    """A call in the main thread still blocked in compiled code GRACE seconds past its limit: the one
+    line on stderr, then the caller's ``on_stuck`` (a sweep's note), or the process ends (exit 1)."""
+    import os
+    import sys
+    print(f"latstab: {err.line()}; the process is ended", file=sys.stderr, flush=True)
+    if on_stuck is not None:
+        on_stuck(err)
+    os._exit(1)
+
+
 def _describe(value) -> str:
     """A short description of a returned value for a message."""
     import numpy as np
     if value is None:
         return "None"
     if isinstance(value, np.ndarray):
-        return f"an ndarray of shape {value.shape}"
+        return f"an ndarray of shape {value.shape}" + ("" if value.dtype.kind in "biuf" else f" of {value.dtype}")
     if isinstance(value, (int, float, complex, str, bool)):
         text = repr(value)
         return f"{type(value).__name__} {text[:40]}"
@@ -307,7 +353,10 @@ def control_step(params):
         try:
             if value.command is None or isinstance(value.command, (str, bytes)):
                 raise TypeError
-            cmd = np.asarray(value.command, dtype=float)
+            raw = np.asarray(value.command)
+            if raw.dtype.kind not in "biuf":       # complex (its imaginary part would be dropped), text
+                raise TypeError
+            cmd = raw.astype(float)
         except (TypeError, ValueError):
             raise TypeError(f"its command is {_describe(value.command)}, not 8 numbers") from None
         if cmd.shape != (8,):
@@ -322,7 +371,9 @@ def control_step(params):
             unit = "rad" if ACTUATORS[i].startswith("steer") else "N m"
             raise ValueError(f"its command {ACTUATORS[i]} = {cmd[i]:.6g} {unit} is beyond the vehicle's actuator "
                              f"limits [{lo[i]:.6g}, {hi[i]:.6g}] {unit}")
-        if isinstance(value, ControlStep) and type(value.status) is str and isinstance(value.flags, tuple):
+        if isinstance(value, ControlStep) and type(value.status) is str and isinstance(value.flags, tuple) \
+                and all(_is_number(getattr(value, n)) for n in ("solve_time", "step_time", "cost", "defect")) \
+                and _is_number(value.iterations):
             if value.command is not cmd:
                 value.command = cmd
             return value
@@ -335,7 +386,10 @@ def control_step(params):
                 continue
             v = getattr(value, name)
             try:
-                fields[name] = kind(v) if kind is not str or isinstance(v, str) else _not_str(name, v)
+                if kind is str:
+                    fields[name] = v if isinstance(v, str) else _not_str(name, v)
+                else:
+                    fields[name] = kind(v) if _is_number(v) else _not_str(name, v)
             except (TypeError, ValueError):
                 raise TypeError(f"its {name} is {_describe(v)}, not a {kind.__name__}") from None
         flags = getattr(value, "flags", ())
@@ -349,5 +403,10 @@ def control_step(params):
     return check
 
 
+def _is_number(v) -> bool:
+    import numbers
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
 def _not_str(name, v):
-    raise TypeError(f"its {name} is {_describe(v)}, not a str")
+    raise TypeError

@@ -46,7 +46,7 @@ def compare_controllers(scenario, controllers=("realtime", "cftoc", "nmpc"), ste
         trajs[ctrl] = df
         m = trajectory_metrics(df, sc)
         m["closed_loop_cost"] = closed_loop_cost(df, sc) if not df.empty else float("nan")
-        st = df.solve_time.iloc[1:] if len(df) > 1 else df.solve_time
+        st = df.solve_time.iloc[1:] if len(df) > 1 else df.get("solve_time", pd.Series(dtype=float))
         m.update({"solve_p50_ms": st.median() * 1e3, "solve_p99_ms": st.quantile(0.99) * 1e3,
                   "solve_max_ms": st.max() * 1e3})
         if ctrl in checks:
@@ -167,7 +167,8 @@ def run(args) -> int:
     for name, df in trajs.items():
         write_csv(df, out / f"trajectory_{file_label(name)}.csv")
     log = write_error_log(trajs, out / "compare.log")
-    paths = plot_comparison(sc, {k: df for k, df in trajs.items() if not df.empty}, out)
-    print(f"wrote {', '.join(str(p) for p in paths)}, metrics.csv and trajectory_*.csv"
+    drawn = {k: df for k, df in trajs.items() if not df.empty}
+    paths = plot_comparison(sc, drawn, out) if drawn else []      # every run ended at its first step: no plot
+    print(f"wrote {''.join(f'{p}, ' for p in paths)}metrics.csv and trajectory_*.csv"
           f"{', compare.log (tracebacks)' if log else ''} in {out}")
     return 1 if any(df.attrs["status"] == "error" for df in trajs.values()) else 0

@@ -43,7 +43,12 @@ class Recorder:
         self._check = control_step(params)
 
     def step(self, x, W0, x_ref, **ref):
-        out = self._check(self.inner.step(x, W0, x_ref, **ref))
+        from .boundary import CallFailed, _describe
+        raw = self.inner.step(x, W0, x_ref, **ref)
+        try:
+            out = self._check(raw)
+        except (TypeError, ValueError) as exc:      # worded as the closed loop's boundary words it
+            raise CallFailed(f"controller {self.name!r}", "step", f"returned {_describe(raw)}: {exc}") from None
         self.record.append(out)
         return out
 
@@ -276,7 +281,7 @@ def run(args) -> int:
         log = write_error_log({traj.attrs["controller"]: traj}, out / "crosscheck.log")
         paths = plot(per, traj, out)
         if traj.attrs["status"] != "completed":
-            print(end_line(traj))
+            print(f"{name}: {end_line(traj)}")
         skipped = per[per.reference_status == "not exposed"]
         if len(skipped):
             print(f"{name}: {len(skipped)} of {len(per)} steps not compared: {skipped.reference_message.iloc[0]}")
@@ -297,6 +302,11 @@ def run(args) -> int:
     if failed:
         print(f"RUN ERROR in {failed} (the line above each names the call; the traceback is in crosscheck.log)")
         return 1
+    if args.controller and "not_exposed" in table:
+        unexposed = [s for s, row in table.iterrows() if row.problems and row.not_exposed == row.problems]
+        if unexposed:
+            print(f"NOT COMPARED in {unexposed}: the controller exposed no problem to solve again (see above)")
+            return 1
     if len(bad):
         print(f"DISAGREEMENT in {list(bad.index)}")
         return 1

@@ -355,9 +355,19 @@ def load_sweep(path, plant: str | None = None) -> dict:
     ids = [r["run_id"] for r in runs]
     if len(set(ids)) != len(ids):
         raise SweepFileError(p, "grid", "the design repeats a run (two identical parameter sets)")
+    built: set = set()
     for r in runs:           # every run as execute_run will set it up: its errors now, not after hours
         try:
-            apply_params(r, scenarios[r["scenario"]][1])
+            sc_r, plant_params = apply_params(r, scenarios[r["scenario"]][1])
+            spec = run_plant(r, sc_r) or sc_r.plant.get("kind")
+            kind = spec["kind"] if isinstance(spec, dict) else spec
+            key = json.dumps([r["scenario"], spec], sort_keys=True, default=str)
+            if ":" in str(kind) and key not in built:
+                # a user's plant is built once per scenario and options, as a run will build it: a factory
+                # that raises, a plant that lacks a member or cannot apply the commands, refused now
+                from .plants import make_plant
+                built.add(key)
+                make_plant(sc_r, spec, plant_params)
         except (ValueError, TypeError) as exc:
             where = ", ".join(f"{k} = {r[k]!r}" for k in r if "." in k or k in ("plant",)) or r["scenario"]
             raise SweepFileError(p, None, f"the run with {where}: {' '.join(str(exc).split())}") from None
@@ -698,7 +708,7 @@ def _start_cluster(LocalCluster, n: int):
             # the scheduler's HTTP server always starts (None means the default 8787, and a
             # warning whenever another cluster holds it): a free local port instead
             return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
-                                host="127.0.0.1", silence_logs=40)
+                                host="127.0.0.1", silence_logs=50)
         except (RuntimeError, OSError, TimeoutError) as exc:
             if attempt == CLUSTER_STARTS:
                 raise ValueError(f"the local Dask cluster did not start in {CLUSTER_STARTS} tries: "
@@ -791,8 +801,10 @@ def _collect(client, todo: list, out: Path, schema, counts: dict, progress, traj
                 result = fut.result()
             except Exception as exc:  # noqa: BLE001 - a lost task still gets its row
                 stuck = out / f".stuck-{params['run_id']}"
-                row = {**params, **(_stuck(stuck) if stuck.is_file() else
-                                    {"status": "error", "error": f"{type(exc).__name__}: {exc}"})}
+                why = (f"its worker process ended each time it ran it ({type(exc).__name__}): the plug-in or the "
+                       "model ended the process (os._exit, a crash)" if type(exc).__name__ == "KilledWorker"
+                       else f"{type(exc).__name__}: {exc}")
+                row = {**params, **(_stuck(stuck) if stuck.is_file() else {"status": "error", "error": why})}
                 result = (row, None) if trajectories else row
             _record(result, out, schema, counts, progress, trajectories)
         now = sorted(client.scheduler_info().get("workers", {}))
@@ -803,7 +815,9 @@ def _collect(client, todo: list, out: Path, schema, counts: dict, progress, traj
             if worker is not None and worker not in live and fut.status == "pending":
                 del pending[fut]
                 fut.cancel()
-                new, info = submit(r, live, attempt + 1)
+                # again without a restriction: a run that ends its worker each time (a plug-in's
+                # os._exit) then fails as Dask's allowed failures say, instead of being sent on forever
+                new, info = submit(r, [], attempt + 1)
                 pending[new] = info
 
 

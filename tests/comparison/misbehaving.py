@@ -8,6 +8,7 @@ controller that holds the command at zero (a straight line is fine for a few ste
 """
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -162,8 +163,31 @@ class _Attrs:
         self.__dict__.update(fields)
 
 
+class EvilStr(Exception):
+    """An exception whose message cannot be made (its __str__ raises)."""
+
+    def __str__(self):
+        raise RuntimeError("no message")
+
+
+class NotAnException(BaseException):
+    """A BaseException that is not an Exception."""
+
+
+def _raise(exc):
+    raise exc
+
+
 #: controller faults: name -> (what step returns or does, words the one line must hold)
 CONTROLLER_FAULTS = {
+    "evil_str": (lambda c: _raise(EvilStr()), "EvilStr: <its message could not be made"),
+    "base_exception": (lambda c: _raise(NotAnException("not an Exception")), "NotAnException: not an Exception"),
+    "generator_exit": (lambda c: _raise(GeneratorExit("closed")), "GeneratorExit: closed"),
+    "sys_exit": (lambda c: sys.exit(3), "called sys.exit(3)"),
+    "sys_exit_0": (lambda c: sys.exit(0), "called sys.exit(0)"),
+    "complex": (lambda c: _plain(c + 1j), "of complex128"),
+    "text_command": (lambda c: _plain(np.array(["0"] * 8)), "of <U1"),
+    "step_time_str": (lambda c: ControlStep(command=c, step_time="fast"), "its step_time is str"),
     "raise": (lambda c: (_ for _ in ()).throw(PluginBug("the solver blew up")), "PluginBug: the solver blew up"),
     "index_error": (lambda c: c[99], "IndexError"),
     "scalar": (lambda c: 0.1, "returned float 0.1"),
@@ -206,6 +230,17 @@ ctrl_short = controller("short", 1)
 ctrl_huge = controller("huge_steer", 3)
 ctrl_sleep = controller("sleep", 2)
 ctrl_spin = controller("spin", 2)
+ctrl_sys_exit = controller("sys_exit", 2)
+
+
+class _Interrupting(_Holder):
+    def __init__(self, scenario):
+        super().__init__(lambda c: _raise(KeyboardInterrupt()), 2)
+
+
+#: raises KeyboardInterrupt at step 2: in a sweep's worker thread that is the plug-in's error (no
+#: Ctrl-C reaches a worker's thread); in the main thread it is an interrupt
+ctrl_keyboard_interrupt = _Interrupting
 
 
 def ctrl_factory_raises(scenario):

@@ -115,7 +115,8 @@ def test_report_refuses(value, words):
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
-@pytest.mark.parametrize("fault", sorted(k for k in M.CONTROLLER_FAULTS if k not in ("sleep", "spin", "raise", "index_error")))
+@pytest.mark.parametrize("fault", sorted(k for k in M.CONTROLLER_FAULTS if k not in (
+    "sleep", "spin", "raise", "index_error", "evil_str", "base_exception", "generator_exit", "sys_exit", "sys_exit_0")))
 def test_control_step_refuses_each_wrong_return(scenarios, name, fault):
     make, words = M.CONTROLLER_FAULTS[fault]
     if fault == "huge_torque" and name == "dallara_overtake_nominal":
@@ -316,6 +317,18 @@ def test_run_keeps_the_rows_and_writes_the_log(tmp_path, capsys, attr, step, wor
     assert words in log and ("misbehaving.py" in log or "returned" in words or "shape" in words or "beyond" in words)
 
 
+@pytest.mark.parametrize("argv", [["--controllers", "realtime", f"{MOD}:ctrl_raise_at_0"],
+                                  ["--controllers", "realtime", "--plant", f"{MOD}:Faulty"]])
+def test_compare_of_runs_that_end_at_their_first_step(tmp_path, capsys, argv):
+    """One run, or every run (Faulty's default: the plant's step raises at step 0), ends at step 0."""
+    sc = "dallara_overtake_nominal"
+    rc = main(["compare", sc, *argv, "--steps", "6", "--every", "0", "--out-dir", str(tmp_path)])
+    out, err = capsys.readouterr()
+    assert rc == 1 and "Traceback" not in out + err and "at step 0" in out
+    table = pd.read_csv(tmp_path / sc / "metrics.csv", index_col="controller")
+    assert "error" in set(table.run_status) and (tmp_path / sc / "compare.log").exists()
+
+
 def test_compare_keeps_the_other_controllers_rows(tmp_path, capsys):
     sc = "dallara_overtake_nominal"
     rc = main(["compare", sc, "--controllers", "realtime", f"{MOD}:ctrl_raise_at_5", "--steps", "10", "--every", "0",
@@ -361,6 +374,6 @@ def test_a_plant_in_a_scenario_file_is_named_by_the_file(tmp_path, capsys):
 
 def test_the_plug_in_cases_number_at_least_300():
     n_checks = (len(GOOD_STATES) + len(BAD_STATES) + 18 + len(GOOD_MEASURES) + len(BAD_MEASURES) + len(GOOD_REPORTS)
-                + len(BAD_REPORTS) + 2 * (len(M.CONTROLLER_FAULTS) - 4))
+                + len(BAD_REPORTS) + 2 * (len(M.CONTROLLER_FAULTS) - 9))
     n_runs = 2 * len(PLANT_CASES) + 2 * len(CTRL_CASES) + 8 + 8 + 8 + 1 + 2 + 3 + 1
     assert n_checks + n_runs >= 300, (n_checks, n_runs)

@@ -123,6 +123,21 @@ def test_a_sweeps_grid_plant_is_checked_when_the_file_is_loaded(tmp_path, plant,
     assert "grid.plant[1]" in str(info.value) and str(f) in str(info.value)
 
 
+@pytest.mark.parametrize("plant, words", [(f"{MOD}:HalfPlant", "lacks step, measure, report"),
+                                          (f"{MOD}:plant_factory_raises", "PluginBug: cannot build the plant"),
+                                          (f"{MOD}:plant_factory_none", "returned None, not a plant")])
+def test_a_sweeps_user_plant_is_built_once_when_the_file_is_loaded(tmp_path, plant, words):
+    f = _sweep(tmp_path, f"""
+        scenario = "dallara_overtake_nominal"
+        controllers = ["realtime"]
+        steps = 4
+        [grid]
+        plant = ["latstab", "{plant}"]
+    """)
+    with pytest.raises(SweepFileError, match=re.escape(words)):
+        load_sweep(f)
+
+
 def test_a_commonroad_plant_on_the_oval_in_a_sweep_is_refused_before_the_first_run(tmp_path):
     f = _sweep(tmp_path, """
         scenario = "oval_45"
@@ -338,17 +353,20 @@ def test_a_sweep_contains_a_controller_that_hangs_in_python_or_in_c(tmp_path):
     from comparison.sweep import read_results, run_sweep
     f = _sweep(tmp_path, f"""
         scenario = "dallara_overtake_nominal"
-        controllers = ["realtime", "{MOD}:ctrl_spin", "{MOD}:ctrl_sleep", "{MOD}:ctrl_raise_at_5"]
+        controllers = ["realtime", "{MOD}:ctrl_spin", "{MOD}:ctrl_sleep", "{MOD}:ctrl_raise_at_5", "{MOD}:ctrl_sys_exit",
+                       "{MOD}:ctrl_keyboard_interrupt"]
         steps = 8
         [grid]
         "run.speed" = [45.0]
     """)
     counts = run_sweep(load_sweep(f), tmp_path / "out", workers=1, call_timeout=1.0)
     rows = read_results(tmp_path / "out").set_index("controller")
-    assert counts["ran"] == 4 and len(rows) == 4
+    assert counts["ran"] == 6 and len(rows) == 6
     assert rows.loc["realtime", "status"] == "ok"
     for ctrl, words, step in ((f"{MOD}:ctrl_spin", "no answer within 1 s", 2), (f"{MOD}:ctrl_sleep", "no answer within 1 s", 2),
-                              (f"{MOD}:ctrl_raise_at_5", "PluginBug: the solver blew up", 5)):
+                              (f"{MOD}:ctrl_raise_at_5", "PluginBug: the solver blew up", 5),
+                              (f"{MOD}:ctrl_sys_exit", "called sys.exit(3)", 2),
+                              (f"{MOD}:ctrl_keyboard_interrupt", "KeyboardInterrupt raised by the plug-in", 2)):
         row = rows.loc[ctrl]
         assert row.status == "error" and words in row.error, (ctrl, row.error)
         assert row.error_at_step == step
