@@ -751,17 +751,26 @@ def _sigterm_as_ctrl_c():
 
 @contextlib.contextmanager
 def _ctrl_c_deferred():
-    """Ctrl-C while a LocalCluster starts is taken once it is up (a KeyboardInterrupt then), so that it
-    is closed as any other; interrupted halfway, its exit hook printed a traceback."""
+    """Ctrl-C (or SIGTERM) while a LocalCluster starts is taken once it is up (a KeyboardInterrupt then),
+    so that it is closed as any other; interrupted halfway, its exit hook printed a traceback."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    caught = []
-    previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    caught, here, previous = [], os.getpid(), {}
+
+    def later(signum, frame):
+        if os.getpid() != here:      # a worker forked meanwhile: the signal's default (the nanny's SIGTERM)
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        caught.append(signum)
+    for sig in (signal.SIGINT, signal.SIGTERM):        # SIGTERM is Ctrl-C too (_sigterm_as_ctrl_c)
+        previous[sig] = signal.signal(sig, later)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, before in previous.items():
+            signal.signal(sig, before)
     if caught:
         raise KeyboardInterrupt
 

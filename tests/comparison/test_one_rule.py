@@ -370,3 +370,19 @@ def test_a_sweep_contains_a_controller_that_hangs_in_python_or_in_c(tmp_path):
         row = rows.loc[ctrl]
         assert row.status == "error" and words in row.error, (ctrl, row.error)
         assert row.error_at_step == step
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_cluster_starts_is_taken_once_it_is_up(sig):
+    """Ctrl-C or SIGTERM during the LocalCluster's start waits for its end (interrupted halfway, the
+    cluster's exit hook printed a traceback), then ends the sweep as Ctrl-C does."""
+    import os
+    import signal as S
+
+    from comparison.sweep import _ctrl_c_deferred
+    reached = False
+    with pytest.raises(KeyboardInterrupt):
+        with _ctrl_c_deferred():
+            os.kill(os.getpid(), getattr(S, sig))
+            reached = True               # the start goes on after the signal
+    assert reached
