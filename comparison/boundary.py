@@ -78,9 +78,13 @@ def check_timeout(value, option: str = "--call-timeout") -> float:
         t = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{option}: {value!r} is not a number of seconds") from None
-    if not (math.isfinite(t) and t > 0):
-        raise ValueError(f"{option}: {value!r} must be a positive, finite number of seconds")
+    if not (math.isfinite(t) and 0 < t <= MAX_TIMEOUT):
+        raise ValueError(f"{option}: {value!r} must be a number of seconds in (0, {MAX_TIMEOUT:g}]")
     return t
+
+
+#: The longest time limit [s] (a week; the system's timers take no more)
+MAX_TIMEOUT = 604800.0
 
 
 class _Watchdog:
@@ -172,17 +176,24 @@ class Boundary:
             if self._main:
                 # the timer's signal stops Python code and blocking waits; a call blocked in compiled
                 # code past the limit and GRACE is ended by the watchdog with one line (_stuck_main)
+                # (and 1 s after the timer, in case the plug-in took the timer's signal over, the watchdog
+                # raises in Python code as in a worker thread)
                 step = self.step
-                token = _WATCHDOG.arm(self.timeout, lambda: _stuck_main(
+                token = _WATCHDOG.arm(self.timeout + 1.0, lambda: _stuck_main(
                     CallFailed(who, member, f"no answer within {self.timeout:g} s (--call-timeout); it is blocked "
-                                            "in compiled code and could not be stopped", step, True), self.on_stuck),
-                    interrupt=False)
+                                            "in compiled code and could not be stopped", step, True), self.on_stuck))
                 signal.setitimer(signal.ITIMER_REAL, self.timeout)
                 try:
                     value = fn(*args, **kwargs)
                 finally:
-                    signal.setitimer(signal.ITIMER_REAL, 0.0)
+                    left = signal.setitimer(signal.ITIMER_REAL, 0.0)[0]
                     _WATCHDOG.disarm(token)
+                    taken = signal.getsignal(signal.SIGALRM) is not _fire
+                    if taken:
+                        signal.signal(signal.SIGALRM, _fire)
+                if taken or left == 0.0:
+                    raise CallFailed(who, member, "it took over or cancelled the call's timer (SIGALRM, "
+                                     "setitimer), which --call-timeout needs", self.step)
             else:
                 stuck = None if self.on_stuck is None else (
                     lambda: self.on_stuck(CallFailed(who, member, f"no answer within {self.timeout:g} s "
@@ -208,8 +219,9 @@ class Boundary:
                              traceback_text=traceback.format_exc())
             raise err from None
         except BaseException as exc:  # noqa: BLE001 - the plug-in's own failure (sys.exit too), reported as such
-            what = (f"called sys.exit({_safe_str(exc.code) if exc.code is not None else ''})"
-                    if isinstance(exc, SystemExit) else f"{type(exc).__name__}: {_safe_str(exc)}")
+            text = _safe_str(exc)
+            what = (f"called sys.exit({'' if exc.code is None else exc.code if isinstance(exc.code, int) else repr(exc.code)})"
+                    if isinstance(exc, SystemExit) else f"{type(exc).__name__}: {text}" if text else type(exc).__name__)
             err = CallFailed(who, member, what, self.step, traceback_text=_safe_traceback())
             err.original = exc
             raise err from None
@@ -219,6 +231,9 @@ class Boundary:
             return check(value)
         except (ValueError, TypeError) as exc:
             raise CallFailed(who, member, f"returned {_describe(value)}: {exc}", self.step) from None
+        except Exception as exc:  # noqa: BLE001 - the returned object itself raised while it was read
+            raise CallFailed(who, member, f"returned {_describe(value)}, which raised {type(exc).__name__} when it "
+                             f"was read: {_safe_str(exc)}", self.step, traceback_text=_safe_traceback()) from None
 
 
 def _safe_str(value) -> str:
@@ -249,6 +264,13 @@ def _stuck_main(err: "CallFailed", on_stuck) -> None:
 
 def _describe(value) -> str:
     """A short description of a returned value for a message."""
+    try:
+        return _describe_unsafe(value)
+    except Exception:  # noqa: BLE001 - a value that raises when looked at
+        return f"a {type(value).__name__}"
+
+
+def _describe_unsafe(value) -> str:
     import numpy as np
     if value is None:
         return "None"
@@ -268,7 +290,10 @@ def plant_state(value):
     if value is None or isinstance(value, (str, bytes, dict)):
         raise TypeError("expected the plant's state, a 1-D array of numbers")
     try:
-        arr = np.asarray(value, dtype=float)
+        raw = np.asarray(value)
+        if raw.dtype.kind not in "iuf":          # text, complex, bool, objects: not a state
+            raise TypeError
+        arr = raw.astype(float)
     except (TypeError, ValueError):
         raise TypeError("expected the plant's state, a 1-D array of numbers") from None
     if arr.ndim != 1 or arr.size == 0:
@@ -354,7 +379,7 @@ def control_step(params):
             if value.command is None or isinstance(value.command, (str, bytes)):
                 raise TypeError
             raw = np.asarray(value.command)
-            if raw.dtype.kind not in "biuf":       # complex (its imaginary part would be dropped), text
+            if raw.dtype.kind not in "iuf":        # complex (its imaginary part would be dropped), text, bool
                 raise TypeError
             cmd = raw.astype(float)
         except (TypeError, ValueError):
@@ -373,6 +398,7 @@ def control_step(params):
                              f"limits [{lo[i]:.6g}, {hi[i]:.6g}] {unit}")
         if isinstance(value, ControlStep) and type(value.status) is str and isinstance(value.flags, tuple) \
                 and all(_is_number(getattr(value, n)) for n in ("solve_time", "step_time", "cost", "defect")) \
+                and all(_is_time(getattr(value, n)) for n in ("solve_time", "step_time")) \
                 and _is_number(value.iterations):
             if value.command is not cmd:
                 value.command = cmd
@@ -392,6 +418,8 @@ def control_step(params):
                     fields[name] = kind(v) if _is_number(v) else _not_str(name, v)
             except (TypeError, ValueError):
                 raise TypeError(f"its {name} is {_describe(v)}, not a {kind.__name__}") from None
+            if name in ("solve_time", "step_time") and not _is_time(fields[name]):
+                raise ValueError(f"its {name} is {fields[name]!r}: a time must be finite and >= 0 (or NaN)")
         flags = getattr(value, "flags", ())
         if isinstance(flags, str) or not all(isinstance(f, str) for f in flags):
             raise TypeError(f"its flags are {_describe(flags)}; expected a tuple of str")
@@ -401,6 +429,11 @@ def control_step(params):
                 fields[name] = getattr(value, name)
         return ControlStep(**fields)
     return check
+
+
+def _is_time(v) -> bool:
+    """A duration [s]: finite and >= 0, or NaN (not measured)."""
+    return math.isnan(v) or (math.isfinite(v) and v >= 0)
 
 
 def _is_number(v) -> bool:

@@ -292,7 +292,9 @@ def _loop(sc, plant_obj, ctrl, steps, noise, seed, progress, guard, pw, cw, rows
             env = V.Environment(bank=ref["bank"], hold_speed=sc.hold_speed)
         out = guard.call(cw, "step", ask, ctrl, seen, W, ref, actuation, check=check_step)
         W = out.command
-        diag = guard.call(pw, "report", plant_obj.report, x_plant, W, env, check=boundary.report)
+        # (the plant gets copies of the command: one that writes into it must not change what is logged
+        # or what the controller sees as the command applied)
+        diag = guard.call(pw, "report", plant_obj.report, x_plant, W.copy(), env, check=boundary.report)
         row = {"t": k * sc.dt, **state}
         row.update(dict(zip(ACTUATORS, W)))
         if actuation is not None:          # what the actuators do (behind lag, rate limit, dead time)
@@ -315,7 +317,7 @@ def _loop(sc, plant_obj, ctrl, steps, noise, seed, progress, guard, pw, cw, rows
                     "cost": out.cost})
         rows.append(row)
         try:
-            x_plant = guard.call(pw, "step", plant_obj.step, x_plant, W, sc.dt, env, check=boundary.plant_state)
+            x_plant = guard.call(pw, "step", plant_obj.step, x_plant, W.copy(), sc.dt, env, check=boundary.plant_state)
         except CallFailed as exc:
             if not (shipped_plant and isinstance(exc.original, (ValueError, ArithmeticError))):
                 raise

@@ -97,6 +97,7 @@ def compute(scenario: str, steps: int, settings_changes: dict | None = None, con
             for k, v in m.items() if not isinstance(v, str)]
     table = pd.DataFrame(rows).set_index("metric")
     table.attrs.update(status=df.attrs["status"], diverged_reason=df.attrs.get("diverged_reason"),
+                       error_reason=df.attrs.get("error_reason"),
                        missing=[c for c in ("RI", "alpha_fl") if c in df and df[c].isna().all()])
     return table
 
@@ -163,6 +164,9 @@ def _refuse_non_finite(name: str, table: pd.DataFrame, traj_attrs: dict) -> None
     """--update writes only tables of completed runs with finite metrics (missing ones excepted)."""
     if traj_attrs.get("status") == "diverged":
         raise ValueError(f"{name}: the closed loop diverged ({traj_attrs.get('diverged_reason')}); "
+                         "no golden table written")
+    if traj_attrs.get("status") == "error":
+        raise ValueError(f"{name}: the closed loop ended in an error ({traj_attrs.get('error_reason')}); "
                          "no golden table written")
     missing = set(traj_attrs.get("missing", ()))
     for metric, value in table.value.items():

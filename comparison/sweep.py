@@ -597,7 +597,8 @@ def write_trajectory(out: Path, rid: str, df: pd.DataFrame) -> None:
     folder = out / "_trajectories"
     folder.mkdir(parents=True, exist_ok=True)
     frame = df.reset_index()
-    frame["flags"] = frame["flags"].astype(str)
+    if "flags" in frame:              # (a run that ended at its first step has no rows and no columns)
+        frame["flags"] = frame["flags"].astype(str)
     tmp = folder / f".{rid}.parquet.tmp"
     frame.to_parquet(tmp, index=False)
     os.replace(tmp, folder / f"{rid}.parquet")
@@ -681,9 +682,13 @@ def run_sweep(sweep, out, scheduler: str | None = None, workers: int | None = No
                 stack.enter_context(threadpool_limits(limits=1))
                 # the first run here: every worker then starts with what it built (the compiled plant
                 # and kernel loaded, the trims of its road), instead of each building them again
-                _record(execute_run(todo[0], trajectories, call_timeout, str(out)), out, schema, counts, progress,
-                        trajectories)
-                todo = todo[1:]
+                # (a run of latstab's own code only: a user's plug-in runs in a worker, where an os._exit
+                # or a KeyboardInterrupt of its own ends that worker's task, not the sweep)
+                first = next((r for r in todo if not r.get("plugin_sha")), None)
+                if first is not None:
+                    _record(execute_run(first, trajectories, call_timeout, str(out)), out, schema, counts, progress,
+                            trajectories)
+                    todo = [r for r in todo if r is not first]
                 if not todo:
                     return counts
             n = workers or max(1, os.cpu_count() or 1)

@@ -8,6 +8,8 @@ controller that holds the command at zero (a straight line is fine for a few ste
 """
 from __future__ import annotations
 
+import os
+import signal
 import sys
 import time
 
@@ -72,6 +74,7 @@ PLANT_FAULTS = {
         "none": (lambda x: None, "returned None"),
         "string": (lambda x: "next", "returned str"),
         "matrix": (lambda x: np.vstack([x, x]), "shape (2,"),
+        "text": (lambda x: np.array([str(v) for v in x]), "1-D array of numbers"),
         "sleep": (lambda x: _sleep(), "no answer within"),
         "spin": (lambda x: _spin(), "no answer within"),
     },
@@ -178,12 +181,28 @@ def _raise(exc):
     raise exc
 
 
+class _Bomb:
+    """A returned object whose command raises when it is read."""
+
+    @property
+    def command(self):
+        raise RuntimeError("bomb")
+
+
 #: controller faults: name -> (what step returns or does, words the one line must hold)
 CONTROLLER_FAULTS = {
     "evil_str": (lambda c: _raise(EvilStr()), "EvilStr: <its message could not be made"),
+    "memory_error": (lambda c: _raise(MemoryError()), "step: MemoryError"),
+    "own_alarm_handler": (lambda c: (signal.signal(signal.SIGALRM, lambda *_: None), _spin()), "no answer within"),
+    "timer_cancelled": (lambda c: (signal.setitimer(signal.ITIMER_REAL, 0), _spin()), "no answer within"),
+    "negative_time": (lambda c: ControlStep(command=c, step_time=-5.0), "a time must be finite and >= 0"),
+    "infinite_time": (lambda c: ControlStep(command=c, solve_time=np.inf), "a time must be finite and >= 0"),
+    "bool_command": (lambda c: _plain(np.zeros(8, bool)), "not 8 numbers"),
+    "command_raises": (lambda c: _Bomb(), "which raised RuntimeError when it was read: bomb"),
     "base_exception": (lambda c: _raise(NotAnException("not an Exception")), "NotAnException: not an Exception"),
     "generator_exit": (lambda c: _raise(GeneratorExit("closed")), "GeneratorExit: closed"),
     "sys_exit": (lambda c: sys.exit(3), "called sys.exit(3)"),
+    "os_exit": (lambda c: os._exit(5), "its worker process ended"),      # (sweeps only: it ends the process)
     "sys_exit_0": (lambda c: sys.exit(0), "called sys.exit(0)"),
     "complex": (lambda c: _plain(c + 1j), "of complex128"),
     "text_command": (lambda c: _plain(np.array(["0"] * 8)), "of <U1"),
@@ -231,6 +250,7 @@ ctrl_huge = controller("huge_steer", 3)
 ctrl_sleep = controller("sleep", 2)
 ctrl_spin = controller("spin", 2)
 ctrl_sys_exit = controller("sys_exit", 2)
+ctrl_os_exit = controller("os_exit", 2)
 
 
 class _Interrupting(_Holder):

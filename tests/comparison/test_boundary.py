@@ -114,9 +114,13 @@ def test_report_refuses(value, words):
         B.report(value)
 
 
+#: faults that raise or hang rather than return something wrong
+RAISING = ("sleep", "spin", "raise", "index_error", "evil_str", "base_exception", "generator_exit", "sys_exit",
+           "sys_exit_0", "memory_error", "own_alarm_handler", "timer_cancelled", "os_exit", "command_raises")
+
+
 @pytest.mark.parametrize("name", SCENARIOS)
-@pytest.mark.parametrize("fault", sorted(k for k in M.CONTROLLER_FAULTS if k not in (
-    "sleep", "spin", "raise", "index_error", "evil_str", "base_exception", "generator_exit", "sys_exit", "sys_exit_0")))
+@pytest.mark.parametrize("fault", sorted(k for k in M.CONTROLLER_FAULTS if k not in RAISING))
 def test_control_step_refuses_each_wrong_return(scenarios, name, fault):
     make, words = M.CONTROLLER_FAULTS[fault]
     if fault == "huge_torque" and name == "dallara_overtake_nominal":
@@ -206,7 +210,7 @@ def test_the_alarm_is_left_as_it_was():
     assert signal.getsignal(signal.SIGALRM) == before and signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
 
 
-@pytest.mark.parametrize("value", [0, -1, math.nan, math.inf, "soon", None])
+@pytest.mark.parametrize("value", [0, -1, math.nan, math.inf, "soon", None, 1e10, 1e300])
 def test_call_timeout_must_be_a_positive_number(value):
     if value is None:
         assert B.check_timeout(None) == B.DEFAULT_TIMEOUT
@@ -267,7 +271,7 @@ def test_a_plant_that_cannot_be_built_is_refused_before_the_run(scenarios, name,
 
 # --- whole runs with a faulty controller ----------------------------------------------------------
 
-CTRL_CASES = [(fault, at) for fault in M.CONTROLLER_FAULTS for at in (0, 3)]
+CTRL_CASES = [(fault, at) for fault in M.CONTROLLER_FAULTS if fault != "os_exit" for at in (0, 3)]
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
@@ -374,6 +378,6 @@ def test_a_plant_in_a_scenario_file_is_named_by_the_file(tmp_path, capsys):
 
 def test_the_plug_in_cases_number_at_least_300():
     n_checks = (len(GOOD_STATES) + len(BAD_STATES) + 18 + len(GOOD_MEASURES) + len(BAD_MEASURES) + len(GOOD_REPORTS)
-                + len(BAD_REPORTS) + 2 * (len(M.CONTROLLER_FAULTS) - 9))
+                + len(BAD_REPORTS) + 2 * (len(M.CONTROLLER_FAULTS) - len(RAISING)))
     n_runs = 2 * len(PLANT_CASES) + 2 * len(CTRL_CASES) + 8 + 8 + 8 + 1 + 2 + 3 + 1
     assert n_checks + n_runs >= 300, (n_checks, n_runs)

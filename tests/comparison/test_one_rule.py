@@ -386,3 +386,42 @@ def test_a_signal_while_the_cluster_starts_is_taken_once_it_is_up(sig):
             os.kill(os.getpid(), getattr(S, sig))
             reached = True               # the start goes on after the signal
     assert reached
+
+
+def test_a_sweep_of_plug_ins_only_survives_one_that_ends_its_process(tmp_path):
+    """No run of a user's plug-in runs in the sweep's own process: an os._exit there ended the sweep
+    without a word. Each ends its worker (every try), and is a row saying so."""
+    from comparison.sweep import read_results, run_sweep
+    f = _sweep(tmp_path, f"""
+        scenario = "dallara_overtake_nominal"
+        controllers = ["{MOD}:ctrl_os_exit", "{MOD}:ctrl_raise_at_5"]
+        steps = 8
+        [grid]
+        "run.speed" = [45.0, 50.0]
+    """)
+    counts = run_sweep(load_sweep(f), tmp_path / "out", workers=1)
+    rows = read_results(tmp_path / "out")
+    assert counts["ran"] == 4 and (rows.status == "error").all()
+    killed = rows[rows.controller == f"{MOD}:ctrl_os_exit"]
+    assert len(killed) == 2 and killed.error.str.contains("its worker process ended").all()
+
+
+def test_a_sweep_keeping_trajectories_takes_a_run_that_ended_at_its_first_step(tmp_path):
+    from comparison.sweep import read_results, run_sweep
+    f = _sweep(tmp_path, f"""
+        scenario = "dallara_overtake_nominal"
+        controllers = ["realtime", "{MOD}:ctrl_raise_at_0"]
+        steps = 6
+    """)
+    counts = run_sweep(load_sweep(f), tmp_path / "out", workers=1, trajectories=True)
+    rows = read_results(tmp_path / "out").set_index("controller")
+    assert counts["ran"] == 2 and rows.loc[f"{MOD}:ctrl_raise_at_0", "status"] == "error"
+    assert len(list((tmp_path / "out" / "_trajectories").glob("*.parquet"))) == 2
+
+
+def test_regress_update_writes_nothing_for_a_run_that_ended_in_an_error(tmp_path, capsys):
+    args = ["regress", "dallara_overtake_nominal", "--steps", "6", "--controller", f"{MOD}:ctrl_raise_at_5",
+            "--golden-dir", str(tmp_path)]
+    assert main([*args, "--update"]) == 2
+    one_line_error(capsys, "ended in an error", "at step 5", "no golden table written")
+    assert not list(tmp_path.glob("*.csv"))
