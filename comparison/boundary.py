@@ -28,6 +28,7 @@ from __future__ import annotations
 import ctypes
 import math
 import signal
+from _signal import getsignal as _getsignal
 import threading
 import time
 import traceback
@@ -88,7 +89,11 @@ MAX_TIMEOUT = 604800.0
 
 
 class _Watchdog:
-    """One daemon thread that stops calls of other threads past their deadline (module card)."""
+    """One daemon thread that stops calls of other threads past their deadline (module card).
+
+    Arming a call wakes the thread only when the call's first event comes before the thread's next
+    wake: with one time limit for every call that is only the first call (a wake per call made each
+    call cost about 8 us, the thread taking the interpreter's lock)."""
 
     def __init__(self):
         self._lock = threading.Lock()
@@ -96,18 +101,28 @@ class _Watchdog:
         self._calls: dict = {}          # token -> [thread id, deadline, on_stuck, raised]
         self._next = 0
         self._thread = None
+        self._pid = None                # the process the thread runs in (a forked child starts its own)
+        self._until = math.inf          # when the thread wakes next, unless woken
 
     def arm(self, seconds: float, on_stuck, interrupt: bool = True) -> int:
         """Watch the calling thread: past ``seconds`` raise CallTimeout in it (``interrupt``), and
         GRACE seconds later call ``on_stuck`` (in a thread of its own) if the call is still running."""
+        import os
+        deadline = time.monotonic() + seconds
+        first = deadline if interrupt else deadline + GRACE
         with self._lock:
             self._next += 1
             token = self._next
-            self._calls[token] = [threading.get_ident(), time.monotonic() + seconds, on_stuck, not interrupt]
-            if self._thread is None or not self._thread.is_alive():
+            self._calls[token] = [threading.get_ident(), deadline, on_stuck, not interrupt]
+            if self._pid != os.getpid():
+                self._pid, self._until = os.getpid(), math.inf
                 self._thread = threading.Thread(target=self._run, name="latstab-call-watchdog", daemon=True)
                 self._thread.start()
-        self._wake.set()
+            wake = first < self._until
+            if wake:
+                self._until = first
+        if wake:
+            self._wake.set()
         return token
 
     def disarm(self, token: int) -> None:
@@ -118,8 +133,6 @@ class _Watchdog:
         while True:
             with self._lock:
                 now = time.monotonic()
-                due = [min((c[1] if not c[3] else c[1] + GRACE) for c in self._calls.values())] \
-                    if self._calls else []
                 for token, c in list(self._calls.items()):
                     if not c[3] and now >= c[1]:
                         c[3] = True
@@ -127,9 +140,12 @@ class _Watchdog:
                     elif c[3] and now >= c[1] + GRACE and c[2] is not None:
                         stuck, c[2] = c[2], None
                         threading.Thread(target=stuck, daemon=True).start()
-            wait = max(0.01, min(due) - time.monotonic()) if due else None
+                due = [c[1] if not c[3] else c[1] + GRACE for c in self._calls.values()
+                       if not c[3] or c[2] is not None]
+                self._until = min(due) if due else math.inf
+                self._wake.clear()
+            wait = max(0.01, self._until - time.monotonic()) if due else None
             self._wake.wait(wait)
-            self._wake.clear()
 
 
 _WATCHDOG = _Watchdog()
@@ -188,7 +204,7 @@ class Boundary:
                 finally:
                     left = signal.setitimer(signal.ITIMER_REAL, 0.0)[0]
                     _WATCHDOG.disarm(token)
-                    taken = signal.getsignal(signal.SIGALRM) is not _fire
+                    taken = _getsignal(signal.SIGALRM) is not _fire     # (signal.getsignal's enum costs 4 us)
                     if taken:
                         signal.signal(signal.SIGALRM, _fire)
                 if taken or left == 0.0:
