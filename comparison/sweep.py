@@ -745,8 +745,15 @@ def _sigterm_as_ctrl_c():
             os.kill(os.getpid(), signum)
             return None
         raise KeyboardInterrupt
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        previous[sig] = signal.signal(sig, stop)
+    with _handling((signal.SIGINT, signal.SIGTERM), stop, previous):
+        yield
+
+
+@contextlib.contextmanager
+def _handling(signals, handler, previous: dict):
+    """``handler`` for ``signals`` while open (their handlers before, in ``previous``, restored)."""
+    for sig in signals:
+        previous[sig] = signal.signal(sig, handler)
     try:
         yield
     finally:
@@ -769,13 +776,8 @@ def _ctrl_c_deferred():
             os.kill(os.getpid(), signum)
             return
         caught.append(signum)
-    for sig in (signal.SIGINT, signal.SIGTERM):        # SIGTERM is Ctrl-C too (_sigterm_as_ctrl_c)
-        previous[sig] = signal.signal(sig, later)
-    try:
+    with _handling((signal.SIGINT, signal.SIGTERM), later, previous):   # SIGTERM is Ctrl-C too
         yield
-    finally:
-        for sig, before in previous.items():
-            signal.signal(sig, before)
     if caught:
         raise KeyboardInterrupt
 

@@ -109,7 +109,11 @@ def _sweep(tmp_path, body: str) -> Path:
 
 @pytest.mark.parametrize("plant, words", [("nomodule_here:X", "cannot import module 'nomodule_here'"),
                                           (f"{MOD}:no_such_attr", "has no attribute 'no_such_attr'"),
-                                          ("nonsense", "plant")])
+                                          ("nonsense", "plant"),
+                                          # a user's plant is also built once, as its runs will build it
+                                          (f"{MOD}:HalfPlant", "lacks step, measure, report"),
+                                          (f"{MOD}:plant_factory_raises", "PluginBug: cannot build the plant"),
+                                          (f"{MOD}:plant_factory_none", "returned None, not a plant")])
 def test_a_sweeps_grid_plant_is_checked_when_the_file_is_loaded(tmp_path, plant, words):
     f = _sweep(tmp_path, f"""
         scenario = "dallara_overtake_nominal"
@@ -120,22 +124,7 @@ def test_a_sweeps_grid_plant_is_checked_when_the_file_is_loaded(tmp_path, plant,
     """)
     with pytest.raises(SweepFileError, match=re.escape(words)) as info:
         load_sweep(f)
-    assert "grid.plant[1]" in str(info.value) and str(f) in str(info.value)
-
-
-@pytest.mark.parametrize("plant, words", [(f"{MOD}:HalfPlant", "lacks step, measure, report"),
-                                          (f"{MOD}:plant_factory_raises", "PluginBug: cannot build the plant"),
-                                          (f"{MOD}:plant_factory_none", "returned None, not a plant")])
-def test_a_sweeps_user_plant_is_built_once_when_the_file_is_loaded(tmp_path, plant, words):
-    f = _sweep(tmp_path, f"""
-        scenario = "dallara_overtake_nominal"
-        controllers = ["realtime"]
-        steps = 4
-        [grid]
-        plant = ["latstab", "{plant}"]
-    """)
-    with pytest.raises(SweepFileError, match=re.escape(words)):
-        load_sweep(f)
+    assert str(f) in str(info.value) and ("grid.plant[1]" in str(info.value) or f"plant = '{plant}'" in str(info.value))
 
 
 def test_a_commonroad_plant_on_the_oval_in_a_sweep_is_refused_before_the_first_run(tmp_path):
