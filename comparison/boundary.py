@@ -182,6 +182,12 @@ class Boundary:
             self._main = False
         return False
 
+    def _stuck(self, who: str, member: str, why: str):
+        """The error of this step's call still running past its limit, made when the watchdog needs it."""
+        step = self.step
+        return lambda: CallFailed(who, member, f"no answer within {self.timeout:g} s (--call-timeout); {why}",
+                                  step, True)
+
     def call(self, who: str, member: str, fn, /, *args, check=None, **kwargs):
         """``fn(*args, **kwargs)`` inside the boundary; ``check(value) -> value`` raises ValueError
         (or TypeError) with what is wrong with the return."""
@@ -194,10 +200,8 @@ class Boundary:
                 # code past the limit and GRACE is ended by the watchdog with one line (_stuck_main)
                 # (and 1 s after the timer, in case the plug-in took the timer's signal over, the watchdog
                 # raises in Python code as in a worker thread)
-                step = self.step
-                token = _WATCHDOG.arm(self.timeout + 1.0, lambda: _stuck_main(
-                    CallFailed(who, member, f"no answer within {self.timeout:g} s (--call-timeout); it is blocked "
-                                            "in compiled code and could not be stopped", step, True), self.on_stuck))
+                stuck = self._stuck(who, member, "it is blocked in compiled code and could not be stopped")
+                token = _WATCHDOG.arm(self.timeout + 1.0, lambda: _stuck_main(stuck(), self.on_stuck))
                 signal.setitimer(signal.ITIMER_REAL, self.timeout)
                 try:
                     value = fn(*args, **kwargs)
@@ -211,11 +215,8 @@ class Boundary:
                     raise CallFailed(who, member, "it took over or cancelled the call's timer (SIGALRM, "
                                      "setitimer), which --call-timeout needs", self.step)
             else:
-                stuck = None if self.on_stuck is None else (
-                    lambda: self.on_stuck(CallFailed(who, member, f"no answer within {self.timeout:g} s "
-                                                     "(--call-timeout); it could not be stopped", step, True)))
-                step = self.step
-                token = _WATCHDOG.arm(self.timeout, stuck)
+                stuck = self._stuck(who, member, "it could not be stopped")
+                token = _WATCHDOG.arm(self.timeout, None if self.on_stuck is None else lambda: self.on_stuck(stuck()))
                 try:
                     value = fn(*args, **kwargs)
                 finally:
@@ -250,6 +251,18 @@ class Boundary:
         except Exception as exc:  # noqa: BLE001 - the returned object itself raised while it was read
             raise CallFailed(who, member, f"returned {_describe(value)}, which raised {type(exc).__name__} when it "
                              f"was read: {_safe_str(exc)}", self.step, traceback_text=_safe_traceback()) from None
+
+
+def _real_array(value):
+    """``value`` as a float array when it holds real numbers (ints or floats); TypeError for text,
+    complex (its imaginary part would be dropped), bool, None or objects."""
+    import numpy as np
+    if value is None or isinstance(value, (str, bytes)):
+        raise TypeError
+    raw = np.asarray(value)
+    if raw.dtype.kind not in "iuf":
+        raise TypeError
+    return raw.astype(float)
 
 
 def _safe_str(value) -> str:
@@ -306,10 +319,7 @@ def plant_state(value):
     if value is None or isinstance(value, (str, bytes, dict)):
         raise TypeError("expected the plant's state, a 1-D array of numbers")
     try:
-        raw = np.asarray(value)
-        if raw.dtype.kind not in "iuf":          # text, complex, bool, objects: not a state
-            raise TypeError
-        arr = raw.astype(float)
+        arr = _real_array(value)
     except (TypeError, ValueError):
         raise TypeError("expected the plant's state, a 1-D array of numbers") from None
     if arr.ndim != 1 or arr.size == 0:
@@ -346,7 +356,10 @@ def measured(names: tuple):
         out = {}
         for k, v in value.items():
             if k == "actuation":
-                a = np.asarray(v, dtype=float) if v is not None else None
+                try:
+                    a = _real_array(v) if v is not None else None
+                except (TypeError, ValueError):
+                    a = np.full(0, np.nan)
                 if a is not None and (a.shape != (8,) or not np.isfinite(a).all()):
                     raise ValueError(f"actuation must be 8 finite numbers (ACTUATORS order), got {_describe(v)}")
                 out[k] = a
@@ -392,12 +405,7 @@ def control_step(params):
                     if isinstance(value, dict) else _describe(value))
             raise TypeError(f"expected a ControlStep (comparison.controllers) with a command of 8 values, got {what}")
         try:
-            if value.command is None or isinstance(value.command, (str, bytes)):
-                raise TypeError
-            raw = np.asarray(value.command)
-            if raw.dtype.kind not in "iuf":        # complex (its imaginary part would be dropped), text, bool
-                raise TypeError
-            cmd = raw.astype(float)
+            cmd = _real_array(value.command)
         except (TypeError, ValueError):
             raise TypeError(f"its command is {_describe(value.command)}, not 8 numbers") from None
         if cmd.shape != (8,):

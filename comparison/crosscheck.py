@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from vehicle.problem import MPCProblem
 from vehicle.scenarios import load_scenario
 
 from .closed_loop import end_line, run_closed_loop, write_error_log
@@ -70,8 +71,7 @@ class RecordingController(RealtimeController):
 def compare_step(problem, u_rt: np.ndarray, cost_rt: float, reference, first_move: bool = False) -> dict:
     """Agreement of one plan (``first_move``: its first decisions only) with the reference solve of
     the same problem."""
-    from vehicle.problem import MPCProblem
-    why = _not_comparable(problem, u_rt, MPCProblem)
+    why = _not_comparable(problem, u_rt)
     if why:
         return {"du_scaled": np.nan, "du0_scaled": np.nan, "cost_gap": np.nan, "cost_realtime": cost_rt,
                 "cost_reference": np.nan, "reference_status": "not exposed",
@@ -98,12 +98,12 @@ def _time_invariant(problem) -> bool:
     return bool(info.get("time_invariant")) if isinstance(info, dict) else False
 
 
-def _not_comparable(problem, u_plan, problem_type) -> str:
+def _not_comparable(problem, u_plan) -> str:
     """Why a step's exposed problem and plan cannot be solved again and compared ("" when they can)."""
     if problem is None or u_plan is None:
         return "the controller's step exposes no problem" if problem is None else \
             "the controller's step exposes a problem but no u_plan"
-    if not isinstance(problem, problem_type):
+    if not isinstance(problem, MPCProblem):
         return (f"the controller's step exposes a {type(problem).__name__} as its problem, not a "
                 "vehicle.problem.MPCProblem")
     try:

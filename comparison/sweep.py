@@ -424,11 +424,7 @@ def apply_params(params: dict, sc=None):
     spec = run_plant(params, sc)
     if spec is not None and ":" not in str(spec if isinstance(spec, str) else spec["kind"]):
         make_plant(sc, spec, plant)          # a kind that cannot drive this scenario fails here
-    elif isinstance(spec, dict):             # a user's plant: its options as it will be called
-        from .controllers import _check_call
-        from .plugins import load_object
-        factory = load_object(spec["kind"], "plant")
-        _check_call(factory, 2, f"plant {spec['kind']!r}", "attr(scenario, vehicle, **options)", tuple(spec["options"]))
+    # (a user's plant is built by load_sweep, once per scenario and options)
     return sc, plant
 
 
